@@ -1,0 +1,1 @@
+"""The Feasibility Critic C_F, the Quality Critic C_Q and DGAP's single confounded critic."""

@@ -1,0 +1,1 @@
+"""Base planners behind one interface: `local` (trained here), `openai` (any compatible endpoint), `hf`."""

@@ -1,0 +1,1 @@
+"""Episodes (apartment + initial configuration + goal), the expert planner and the splits."""
