@@ -1,0 +1,46 @@
+"""`ddcg-run-script SCRIPT GRAPH`: execute a VirtualHome script (one line per line) on a graph
+file and print one JSON object per step. Exit code 0 only if every step executed."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from pipeline.env.environment import VirtualHomeEnv
+from pipeline.env.graph_io import GraphError
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="ddcg-run-script", description=__doc__)
+    ap.add_argument("script", help="text file, one VirtualHome script line per line ('#' comments and blank lines skipped)")
+    ap.add_argument("graph", nargs="?", default=None,
+                    help="environment graph JSON (apartment file or virtualhome-eval init graph); default: apartment 1")
+    ap.add_argument("--stop-on-failure", action="store_true", help="stop at the first step that does not execute")
+    args = ap.parse_args(argv)
+    try:
+        with open(args.script, encoding="utf-8", errors="replace") as f:
+            lines = [ln.strip() for ln in f]
+    except OSError as e:
+        print(json.dumps({"error": f"{args.script}: {e.strerror}"}), file=sys.stderr)
+        return 2
+    env = VirtualHomeEnv()
+    try:
+        env.reset(args.graph)
+    except GraphError as e:
+        print(json.dumps({"error": str(e)}), file=sys.stderr)
+        return 2
+    all_ok = True
+    for n, line in enumerate(lines, 1):
+        if not line or line.startswith("#"):
+            continue
+        r = env.step(line)
+        all_ok &= r.executed
+        print(json.dumps({"line_no": n, "line": line, "executed": r.executed, "error_type": r.error_type,
+                          "message": r.message, "missing_preconditions": list(r.missing_preconditions)}), flush=True)
+        if not r.executed and args.stop_on_failure:
+            break
+    return 0 if all_ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
