@@ -4,6 +4,7 @@ Accepted forms (case, spacing and quotes are tolerated):
   script form   [putin] <plate> (1001) <dishwasher> (150)
   prompt form   putin('plate(id:1001)', 'dishwasher(id:150)')
   plain form    putin <plate> (1001) <dishwasher> (150)
+  short form    putin plate(1001) dishwasher(150)      (the local planner's and the critics' text)
 An argument may also be written `plate.1001`, `plate(1001)`, `plate (1001)`, or just `plate`
 when exactly one visible object has that class (pass `known`, the observation's id -> class map).
 """
@@ -29,6 +30,9 @@ _SCRIPT_RE = re.compile(r"^\[\s*(?P<verb>[A-Za-z_ ]{1,20})\s*\](?P<rest>.*)$", r
 _CALL_RE = re.compile(r"^(?P<verb>[A-Za-z_]{1,20})\s*\((?P<rest>.*)\)\s*;?$", re.DOTALL)
 _PLAIN_RE = re.compile(r"^(?P<verb>[A-Za-z_]{1,20})(?P<rest>(?:\s+.*)?)$", re.DOTALL)
 _SCRIPT_ARG_RE = re.compile(rf"<\s*(?P<name>{_NAME})\s*>\s*(?:\(\s*(?:id\s*[:=]\s*)?(?P<id>{_ID})\s*\))?", re.IGNORECASE)
+
+_SHORT_ARG_RE = re.compile(rf"(?P<name>[A-Za-z][A-Za-z0-9_\-]{{0,60}})\s*\(\s*(?P<id>{_ID})\s*\)")
+_SHORT_ARGS_RE = re.compile(rf"(?:[A-Za-z][A-Za-z0-9_\-]{{0,60}}\s*\(\s*{_ID}\s*\)\s*){{1,2}}")
 
 
 class ActionParseError(ValueError):
@@ -106,6 +110,8 @@ def _script_args(rest: str, known, text) -> list[tuple[str, int]]:
         pos = m.end()
     tail = rest[pos:].strip()
     if tail and not re.fullmatch(r"\[\d+\]", tail):  # VirtualHome appends a line index like [3]
+        if not args and _SHORT_ARGS_RE.fullmatch(tail):  # short form: `putin plate(1001) sink(231)`
+            return [(_norm_name(m.group("name")), int(m.group("id"))) for m in _SHORT_ARG_RE.finditer(tail)]
         if not args:  # plain words: `walk kitchen` / `grab plate 1001`
             return [_parse_arg(a, known, text) for a in _split_args(tail)] if "," in tail else [_parse_arg(tail, known, text)] if tail else []
         raise ActionParseError("unexpected text after the arguments", text)
@@ -152,6 +158,12 @@ def extract_action(text: str, known: Mapping[int, str] | None = None) -> Action:
     except ActionParseError as first:
         error = first
     for line in text.splitlines():
+        for i, ch in enumerate(line):  # "Next action: putin plate(1) sink(2)" -> the text after a colon
+            if ch == ":" and i + 1 < len(line):
+                try:
+                    return parse_action(line[i + 1:], known)
+                except ActionParseError:
+                    pass
         for m in _EMBEDDED_RE.finditer(line):
             try:
                 return parse_action(m.group(0), known)

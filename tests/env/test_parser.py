@@ -17,6 +17,7 @@ PUTIN = Action("PUTIN", (("plate", 1001), ("dishwasher", 150)))
     "putin(plate.1001, dishwasher.150)",
     "putin <plate> (1001) <dishwasher> (150)",
     "`putin('plate(id:1001)', 'dishwasher(id:150)')`",
+    "putin plate(1001) dishwasher(150)",
 ])
 def test_accepted_forms(text):
     assert parse_action(text) == PUTIN

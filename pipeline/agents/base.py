@@ -1,0 +1,352 @@
+"""What every agent shares: the Agent protocol, the per-step and per-episode records, and a guarded
+way to call the planner and the critics.
+
+An agent never touches the environment. `rollout` hands it a `Turn` (fresh observation, executed
+history, the last simulator result, an opaque snapshot of the current state) and gets back a
+`Decision`: an action to send, a stop, or nothing (an idle step), optionally with a snapshot to
+restore first (Tree-Planner's backtracking). The agent fills the turn's `StepRecord` with what it
+proposed, what the critics said and what feedback it gave the planner; rollout fills in what the
+simulator did.
+
+Planner calls go through `AgentBase.propose` / `propose_plan`: a call that raises, runs past
+`timeout_s`, or returns something that is not a list of candidates raises `PlannerFailure`, which
+costs the step (rollout records it with its reason) and never the run.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Protocol
+
+import numpy as np
+
+from pipeline.env.actions import Action
+from pipeline.env.environment import StepResult
+from pipeline.env.observation import Observation
+from pipeline.env.parser import ActionParseError, parse_action
+from pipeline.planners.base import Candidate, Planner, PlannerContext
+from pipeline.text import render_critic_input, short_action
+
+# A candidate whose text is one of these (and that did not parse as an action) means "the task is
+# done": the planner's stop signal. Case, brackets and trailing punctuation are ignored.
+STOP_WORDS = frozenset({"done", "stop", "end", "finish", "finished", "task complete", "task completed", "<end>", "[end]", "eos"})
+MAX_TEXT = 300  # characters of planner text kept per proposal in the records
+TIME_FIELDS = ("wall_seconds", "planner_seconds", "critic_seconds")  # the only fields two same-seed runs may differ in
+
+
+def is_stop(c: Candidate) -> bool:
+    if c.action is not None or not isinstance(c.text, str):
+        return False
+    t = c.text.strip().lower().rstrip(".!;")
+    return t in STOP_WORDS or t.strip("[]<>() ") in STOP_WORDS
+
+
+def _finite(x: Any, default: float | None = None) -> float | None:
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return default
+    return x if math.isfinite(x) else default
+
+
+# ---------------------------------------------------------------------------------------------
+# Records (plain dataclasses: dataclasses.asdict gives JSON-serialisable dicts)
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class ProposalRecord:
+    attempt: int  # which planner call of this step produced it (0 = first)
+    text: str  # what the planner said (truncated to MAX_TEXT)
+    action: str | None  # parsed action, script form; None when it did not parse
+    logprob: float | None  # log pi_llm(a|s) as the planner gave it (None when not finite)
+    error: str | None = None  # the planner's parse/backend error for this candidate
+    p_feasible: float | None = None  # C_F's P(feasible), when asked
+    quality: float | None = None  # C_Q's score (DGAP: its single regressor's score), when asked
+    verdict: str = ""  # chosen | infeasible | low_quality | low_score | not_chosen | repeat | stop | sent_unparsed | fallback | unused
+
+
+@dataclass
+class StepRecord:
+    step: int  # index of this turn in the episode
+    goal_text: str = ""  # the goal text the planner was given (MLDT: the current sub-goal)
+    proposals: list[ProposalRecord] = field(default_factory=list)
+    feedback: list[str] = field(default_factory=list)  # every feedback string given to the planner this turn, in order
+    action: str | None = None  # what was sent to the simulator (script form, or the raw unparsed text); None: nothing sent
+    executed: bool = False
+    error_type: str | None = None
+    message: str = ""
+    missing_preconditions: list[str] = field(default_factory=list)
+    outcome: str = ""  # executed | failed | idle | stop | planner_error | agent_error
+    reason: str = ""  # why: planner error text, fallback description, assertion recovery, backtracking
+    fallback: str | None = None  # the fallback taken when retries ran out (best_rejected / stop / none_feasible)
+    restored: bool = False  # the agent had the simulator state restored to an earlier snapshot first (Tree-Planner)
+    counts_as_step: bool = True  # False only for the final stop turn
+    planner_calls: int = 0
+    tokens_in: int = 0
+    tokens_out: int = 0
+    planner_seconds: float = 0.0
+    critic_calls: int = 0  # critic invocations (each scores a batch)
+    critic_texts: int = 0  # texts scored
+    critic_seconds: float = 0.0
+    wall_seconds: float = 0.0
+
+
+@dataclass
+class EpisodeRecord:
+    episode_id: str
+    method: str
+    split: str
+    seed: int
+    max_steps: int
+    success: bool = False  # the goal holds at the end
+    steps: int = 0  # turns that cost a step (actions sent + planner errors + idle steps)
+    n_sent: int = 0  # actions sent to the simulator (denominator of step-level Exec)
+    n_executed: int = 0
+    any_failure: bool = False  # some sent action failed (episode-level Exec counts episodes without one)
+    stop_reason: str = ""  # goal | planner_stop | step_limit | retries_exhausted | no_feasible_action | plan_end | tree_exhausted
+    failures_by_error_type: dict[str, int] = field(default_factory=dict)
+    planner_calls: int = 0
+    tokens_in: int = 0
+    tokens_out: int = 0
+    planner_errors: int = 0  # turns lost to a planner that raised, hung or returned garbage
+    agent_errors: int = 0  # turns lost to a bug in an agent or critic (should stay 0)
+    critic_calls: int = 0
+    critic_texts: int = 0
+    rejected_cf: int = 0  # proposals C_F rejected
+    rejected_cq: int = 0  # proposals C_Q (or DGAP's regressor) rejected
+    fallbacks: int = 0
+    goal_progress: list[int] = field(default_factory=list)  # per predicate, at the end
+    planner_seconds: float = 0.0
+    critic_seconds: float = 0.0
+    wall_seconds: float = 0.0
+    step_records: list[StepRecord] = field(default_factory=list)
+
+    @property
+    def exec_rate(self) -> float | None:
+        return self.n_executed / self.n_sent if self.n_sent else None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> "EpisodeRecord":
+        known = {f.name for f in fields(EpisodeRecord)}
+        d = {k: v for k, v in d.items() if k in known}
+        steps = []
+        for s in d.get("step_records", []):
+            s = dict(s)
+            s["proposals"] = [ProposalRecord(**p) for p in s.get("proposals", [])]
+            steps.append(StepRecord(**s))
+        d["step_records"] = steps
+        return EpisodeRecord(**d)
+
+    def comparable(self) -> dict:
+        """The record without its timing fields: equal for two runs with the same seed."""
+        def strip(x):
+            if isinstance(x, dict):
+                return {k: strip(v) for k, v in x.items() if k not in TIME_FIELDS}
+            if isinstance(x, list):
+                return [strip(v) for v in x]
+            return x
+        return strip(self.to_dict())
+
+
+def proposal_record(c: Candidate, attempt: int) -> ProposalRecord:
+    text = c.text if isinstance(c.text, str) else repr(c.text)
+    return ProposalRecord(attempt, text[:MAX_TEXT], c.action.script() if c.action is not None else None,
+                          _finite(c.logprob), None if c.error is None else str(c.error)[:MAX_TEXT])
+
+
+# ---------------------------------------------------------------------------------------------
+# What rollout and an agent exchange
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class Snapshot:
+    """An opaque handle on a past simulator state and the executed history at that point."""
+
+    state: Any
+    history: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Turn:
+    step: int
+    max_steps: int
+    observation: Observation
+    history: tuple[str, ...]  # executed actions so far, short form
+    last_result: StepResult | None  # the simulator's answer to the previous action sent (None at the start)
+    snapshot: Snapshot  # the current state, for agents that backtrack
+
+    @property
+    def steps_left(self) -> int:
+        return self.max_steps - self.step
+
+
+@dataclass
+class Decision:
+    action: Action | str | None = None  # what to send; raw planner text when it did not parse (fails in the parser)
+    stop: str | None = None  # stop reason; the episode ends without sending anything
+    restore: Snapshot | None = None  # restore this state (and history) before sending `action`
+    reason: str = ""
+
+
+class PlannerFailure(RuntimeError):
+    """The planner could not give a usable answer this turn (raised, timed out, garbage reply)."""
+
+    def __init__(self, kind: str, detail: str):
+        super().__init__(f"{kind}: {detail}")
+        self.kind = kind
+
+
+class Agent(Protocol):
+    method: str
+
+    def reset(self, episode, rng: np.random.Generator) -> None:
+        """Start an episode (episode: pipeline.tasks.episode.Episode); rng is the episode's seeded generator."""
+        ...
+
+    def act(self, turn: Turn, record: StepRecord) -> Decision:
+        """Decide this turn, writing proposals, verdicts and feedback into `record`."""
+        ...
+
+
+def call_with_timeout(fn, timeout_s: float | None):
+    """fn() in a daemon thread, abandoned (PlannerFailure 'timeout') when it runs past timeout_s."""
+    if timeout_s is None:
+        return fn()
+    box: dict = {}
+
+    def run():
+        try:
+            box["value"] = fn()
+        except BaseException as e:  # noqa: BLE001 - re-raised in the caller's thread
+            box["error"] = e
+
+    t = threading.Thread(target=run, daemon=True, name="planner-call")
+    t.start()
+    t.join(timeout_s)
+    if t.is_alive():
+        raise PlannerFailure("timeout", f"the planner did not answer within {timeout_s:g}s")
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
+
+
+class AgentBase:
+    """Shared plumbing: the episode, guarded planner calls, critic calls, critic input text."""
+
+    method = "base"
+
+    def __init__(self, planner: Planner, *, timeout_s: float | None = None):
+        self.planner = planner
+        self.timeout_s = timeout_s
+        self.episode = None
+        self.rng: np.random.Generator = np.random.default_rng(0)
+
+    def reset(self, episode, rng: np.random.Generator) -> None:
+        self.episode = episode
+        self.rng = rng
+
+    # -- contexts ---------------------------------------------------------------------------
+    def context(self, turn: Turn, feedback=(), *, goal=None, goal_text: str | None = None,
+                goal_classes: set[str] | None = None, history=None, observation: Observation | None = None) -> PlannerContext:
+        ep = self.episode
+        return PlannerContext(goal=goal if goal is not None else ep.goal,
+                              goal_text=goal_text if goal_text is not None else ep.goal_text,
+                              observation=observation if observation is not None else turn.observation,
+                              history=list(turn.history if history is None else history),
+                              feedback=list(feedback),
+                              goal_classes=set(goal_classes if goal_classes is not None else ep.goal_classes()))
+
+    # -- the planner, guarded ---------------------------------------------------------------
+    def _call(self, fn, ctx: PlannerContext, rec: StepRecord, what: str) -> list[Candidate]:
+        usage = getattr(self.planner, "usage", None)
+        before = (getattr(usage, "tokens_in", 0), getattr(usage, "tokens_out", 0))
+        rec.planner_calls += 1
+        for fb in ctx.feedback:
+            if fb not in rec.feedback:
+                rec.feedback.append(fb)
+        if not rec.goal_text:
+            rec.goal_text = ctx.goal_text
+        t0 = time.perf_counter()
+        try:
+            reply = call_with_timeout(fn, self.timeout_s)
+        except PlannerFailure:
+            raise
+        except Exception as e:  # a backend that raises costs the step, never the run
+            raise PlannerFailure("exception", f"{what} raised {type(e).__name__}: {str(e)[:200]}") from None
+        finally:
+            rec.planner_seconds += time.perf_counter() - t0
+            if usage is not None:
+                rec.tokens_in += max(0, int(getattr(usage, "tokens_in", 0) - before[0]))
+                rec.tokens_out += max(0, int(getattr(usage, "tokens_out", 0) - before[1]))
+        return self._validate(reply, ctx, what)
+
+    def _validate(self, reply, ctx: PlannerContext, what: str) -> list[Candidate]:
+        if not isinstance(reply, (list, tuple)):
+            raise PlannerFailure("garbage", f"{what} returned {type(reply).__name__}, not a list of candidates")
+        out = []
+        for c in reply:
+            if isinstance(c, str):  # a bare string: parse it ourselves
+                c = Candidate(c, None)
+            if not isinstance(c, Candidate) and not (hasattr(c, "text") and hasattr(c, "action")):
+                raise PlannerFailure("garbage", f"{what} returned a {type(c).__name__} among its candidates")
+            text = c.text if isinstance(c.text, str) else ("" if c.text is None else repr(c.text))
+            action = c.action if isinstance(c.action, Action) else None
+            error = getattr(c, "error", None)
+            if action is None and text and error is None and not is_stop(Candidate(text, None)):
+                try:
+                    action = parse_action(text, ctx.observation.known())
+                except ActionParseError as e:
+                    error = str(e)
+            out.append(Candidate(text, action, _finite(getattr(c, "logprob", 0.0), -1e9), error))
+        usable = [c for c in out if c.action is not None or c.text.strip()]
+        if not usable:
+            errors = "; ".join(sorted({str(c.error) for c in out if c.error})) or "no candidates"
+            raise PlannerFailure("no_answer", f"{what} gave no usable candidate ({errors[:200]})")
+        return usable
+
+    def propose(self, ctx: PlannerContext, n: int, rec: StepRecord) -> list[Candidate]:
+        return self._call(lambda: self.planner.propose(ctx, n), ctx, rec, "propose")
+
+    def propose_plan(self, ctx: PlannerContext, max_steps: int, rec: StepRecord) -> list[Candidate]:
+        return self._call(lambda: self.planner.propose_plan(ctx, max_steps), ctx, rec, "propose_plan")
+
+    # -- critics ----------------------------------------------------------------------------
+    @staticmethod
+    def action_text(c: Candidate) -> str:
+        return short_action(c.action) if c.action is not None else c.text
+
+    def critic_input(self, ctx: PlannerContext, c: Candidate) -> str:
+        return render_critic_input(ctx.goal_text, ctx.observation, ctx.history, self.action_text(c),
+                                   ctx.goal_classes, c.action)
+
+    @staticmethod
+    def _scores(fn, texts: list[str], rec: StepRecord, lo: float, hi: float, what: str) -> np.ndarray:
+        if not texts:
+            return np.zeros(0)
+        t0 = time.perf_counter()
+        out = np.asarray(fn(texts), dtype=float).reshape(-1)
+        rec.critic_seconds += time.perf_counter() - t0
+        rec.critic_calls += 1
+        rec.critic_texts += len(texts)
+        if out.shape[0] != len(texts):
+            raise ValueError(f"{what} returned {out.shape[0]} scores for {len(texts)} texts")
+        return np.clip(np.nan_to_num(out, nan=lo, posinf=hi, neginf=lo), lo, hi)
+
+    def p_feasible(self, critic, texts: list[str], rec: StepRecord) -> np.ndarray:
+        return self._scores(critic.p_feasible, texts, rec, 0.0, 1.0, "the feasibility critic")
+
+    def quality(self, critic, texts: list[str], rec: StepRecord) -> np.ndarray:
+        return self._scores(critic.score, texts, rec, 0.0, 10.0, "the quality critic")
+
+    # -- the protocol -------------------------------------------------------------------------
+    def act(self, turn: Turn, record: StepRecord) -> Decision:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+def send_top(c: Candidate) -> Action | str:
+    """What an agent without a critic sends for a candidate: the action, or the raw text (the
+    simulator's parser then rejects it: an infeasible step, as BENCHMARK.md requires)."""
+    return c.action if c.action is not None else c.text

@@ -1,0 +1,213 @@
+"""DDCG online planning (paper §3.4, Algorithm 1) with the Eq. 3 selection (§3.1), and its ablations.
+
+Per step, up to 1 + max_retries proposal rounds:
+  1. the planner proposes n candidates (most probable first, with log pi_llm);
+  2. C_F: a candidate with p_feasible < feasibility_threshold is rejected, and
+     "infeasible: <action>" goes back to the planner (ctx.feedback);
+  3. C_Q: a remaining candidate with score < tau is rejected, and
+     "low quality (score x.x < tau): <action>" goes back to the planner;
+  4. among the candidates that passed both, Eq. 3: weight pi_llm(a) * exp(C_Q(a)/beta) and take the
+     argmax (or sample from the normalised weights, `selection="sample"`); that action is executed.
+With n = 1 this is Algorithm 1 exactly. Applying τ before Eq. 3 (rather than Eq. 3 over the whole
+safe set and then τ on its choice) means a candidate that passes both checks is never lost because
+a better-weighted one failed τ; Eq. 3's support is still the safe set, as Lemma 3.1 requires.
+
+Choices the paper leaves open, stated:
+  - Feedback accumulates over the rounds of one step and is cleared when the step ends.
+  - A proposal already rejected at this step is not scored again (same state, same verdict).
+  - `widen_on_retry`: round k asks for n*(k+1) candidates. A chat model reads the feedback and
+    proposes something else; the local policy cannot read text, so for it the closest form of
+    "reconsider" is a wider beam with the rejected actions excluded.
+  - Duplicate candidates (same parsed action, different text) are one action with
+    pi(a) = sum of their probabilities.
+  - Unparsable candidates go to the critics as raw text (C_F is trained on syntax-breaking
+    negatives, §3.3); if a critic lets one through, the simulator's parser rejects it.
+  - The top candidate being the planner's stop signal ends the episode (critics judge actions only).
+  - Fallback when the rounds run out (`fallback`):
+      'best_rejected': send the rejected proposal that C_F passed with the highest C_Q score
+        (ties: higher pi_llm). A proposal C_F rejected is never sent (d = 0 in Eq. 1): if C_F
+        passed none, the step is idle (nothing sent, a step spent); after `patience` idle steps
+        in a row the episode stops with 'no_feasible_action'.
+      'stop': the episode stops with 'retries_exhausted'.
+Ablations: use_cf=False (w/o C_F: quality guidance only: τ filter and Eq. 3 reweighting over all
+candidates); use_cq=False (w/o C_Q: feasibility filtering only: the most probable safe candidate).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.agents.base import AgentBase, Decision, ProposalRecord, StepRecord, Turn, is_stop, proposal_record, send_top
+from pipeline.planners.base import Candidate, PlannerContext
+
+
+@dataclass
+class Entry:
+    """One distinct action proposed this step, with what the critics said about it."""
+
+    key: str
+    cand: Candidate
+    rec: ProposalRecord
+    logprob: float
+    order: int  # position among this round's distinct candidates (most probable first)
+    p_feasible: float | None = None
+    quality: float | None = None
+    passed_cf: bool = True
+
+
+def _key(c: Candidate) -> str:
+    return c.action.script() if c.action is not None else "text:" + c.text.strip()
+
+
+class GuidedAgent(AgentBase):
+    """The propose / judge / retry / fallback loop shared by DDCG (two critics) and DGAP (one)."""
+
+    def __init__(self, planner, *, n_candidates: int = 4, max_retries: int = 5, fallback: str = "best_rejected",
+                 selection: str = "argmax", widen_on_retry: bool = True, patience: int = 2, timeout_s: float | None = None):
+        super().__init__(planner, timeout_s=timeout_s)
+        if fallback not in ("best_rejected", "stop"):
+            raise ValueError(f"fallback must be 'best_rejected' or 'stop', got {fallback!r}")
+        if selection not in ("argmax", "sample"):
+            raise ValueError(f"selection must be 'argmax' or 'sample', got {selection!r}")
+        if n_candidates < 1 or max_retries < 0 or patience < 1:
+            raise ValueError("need n_candidates >= 1, max_retries >= 0, patience >= 1")
+        self.n, self.max_retries, self.fallback = n_candidates, max_retries, fallback
+        self.selection, self.widen, self.patience = selection, widen_on_retry, patience
+        self._idle = 0
+
+    def reset(self, episode, rng):
+        super().reset(episode, rng)
+        self._idle = 0
+
+    # -- hooks --------------------------------------------------------------------------------
+    def judge(self, ctx: PlannerContext, pool: list[Entry], rec: StepRecord) -> tuple[list[Entry], list[str]]:
+        """Score the pool; return the accepted entries and the feedback strings for the rejected."""
+        raise NotImplementedError
+
+    def log_weight(self, e: Entry) -> float:
+        raise NotImplementedError
+
+    def fallback_pick(self, rejected: list[Entry]) -> tuple[Entry | None, str]:
+        raise NotImplementedError
+
+    # -- the loop ------------------------------------------------------------------------------
+    def select(self, accepted: list[Entry]) -> Entry:
+        w = np.array([self.log_weight(e) for e in accepted])
+        if self.selection == "argmax" or len(accepted) == 1:
+            return accepted[int(np.argmax(w))]  # first maximum: ties go to the more probable
+        p = np.exp(w - w.max())
+        return accepted[int(self.rng.choice(len(accepted), p=p / p.sum()))]
+
+    def act(self, turn: Turn, rec: StepRecord) -> Decision:
+        feedback: list[str] = []
+        seen: set[str] = set()
+        rejected: list[Entry] = []
+        for attempt in range(self.max_retries + 1):
+            ctx = self.context(turn, feedback)
+            cands = self.propose(ctx, self.n * (attempt + 1) if self.widen else self.n, rec)
+            precs = [proposal_record(c, attempt) for c in cands]
+            rec.proposals.extend(precs)
+            if is_stop(cands[0]):
+                precs[0].verdict = "stop"
+                for p in precs[1:]:
+                    p.verdict = "unused"
+                return Decision(stop="planner_stop", reason="the planner's top candidate is its stop signal")
+            pool: dict[str, Entry] = {}
+            for c, p in zip(cands, precs):
+                key = _key(c)
+                if is_stop(c):
+                    p.verdict = "unused"
+                elif key in seen:
+                    p.verdict = "repeat"
+                elif key in pool:
+                    p.verdict = "duplicate"
+                    pool[key].logprob = float(np.logaddexp(pool[key].logprob, c.logprob))
+                else:
+                    pool[key] = Entry(key, c, p, float(c.logprob), len(pool))
+            if not pool:
+                continue
+            entries = list(pool.values())
+            accepted, fb = self.judge(ctx, entries, rec)
+            seen.update(pool)
+            if accepted:
+                chosen = self.select(accepted)
+                for e in accepted:
+                    e.rec.verdict = "chosen" if e is chosen else "not_chosen"
+                self._idle = 0
+                return Decision(action=send_top(chosen.cand))
+            rejected.extend(entries)
+            feedback.extend(f for f in fb if f not in feedback)
+
+        # every round rejected: the stated fallback
+        if self.fallback == "stop":
+            rec.fallback = "stop"
+            return Decision(stop="retries_exhausted", reason=f"{self.max_retries + 1} proposal rounds rejected; fallback 'stop'")
+        pick, why = self.fallback_pick(rejected)
+        if pick is None:
+            rec.fallback = "none_feasible"
+            self._idle += 1
+            if self._idle >= self.patience:
+                return Decision(stop="no_feasible_action", reason=f"{why}; {self._idle} idle steps in a row")
+            return Decision(reason=why)
+        rec.fallback = "best_rejected"
+        self._idle = 0
+        return Decision(action=send_top(pick.cand), reason=f"retries exhausted; fallback sends {why}: {self.action_text(pick.cand)}")
+
+
+class DDCGAgent(GuidedAgent):
+    """DDCG: C_F as a hard filter, C_Q as a threshold and as the reward of Eq. 3."""
+
+    def __init__(self, planner, feasibility=None, quality=None, *, tau: float = 7.0, beta: float = 1.0,
+                 use_cf: bool = True, use_cq: bool = True, feasibility_threshold: float = 0.5, **kw):
+        super().__init__(planner, **kw)
+        if use_cf and feasibility is None:
+            raise ValueError("DDCG with C_F needs a feasibility critic")
+        if use_cq and quality is None:
+            raise ValueError("DDCG with C_Q needs a quality critic")
+        if beta <= 0:
+            raise ValueError("beta must be positive")
+        self.cf, self.cq = feasibility, quality
+        self.tau, self.beta, self.use_cf, self.use_cq = float(tau), float(beta), use_cf, use_cq
+        self.threshold = float(feasibility_threshold)
+        self.method = "ddcg" if use_cf and use_cq else "ddcg_no_cf" if use_cq else "ddcg_no_cq" if use_cf else "ddcg_no_critics"
+
+    def judge(self, ctx, pool, rec):
+        texts = [self.critic_input(ctx, e.cand) for e in pool]
+        feedback = []
+        safe = list(pool)
+        if self.use_cf:
+            pf = self.p_feasible(self.cf, texts, rec)
+            safe = []
+            for e, p, t in zip(pool, pf, texts):
+                e.p_feasible = e.rec.p_feasible = float(p)
+                e.passed_cf = bool(p >= self.threshold)
+                if e.passed_cf:
+                    safe.append(e)
+                else:
+                    e.rec.verdict = "infeasible"
+                    feedback.append(f"infeasible: {self.action_text(e.cand)}")
+        if not self.use_cq:
+            return safe, feedback
+        text_of = {e.key: t for e, t in zip(pool, texts)}
+        q = self.quality(self.cq, [text_of[e.key] for e in safe], rec)
+        accepted = []
+        for e, s in zip(safe, q):
+            e.quality = e.rec.quality = float(s)
+            if s >= self.tau:
+                accepted.append(e)
+            else:
+                e.rec.verdict = "low_quality"
+                feedback.append(f"low quality (score {s:.1f} < {self.tau:g}): {self.action_text(e.cand)}")
+        return accepted, feedback
+
+    def log_weight(self, e: Entry) -> float:
+        """log of Eq. 3's unnormalised weight: log pi_llm(a) + C_Q(a)/beta (w/o C_Q: log pi_llm(a))."""
+        return e.logprob + (e.quality / self.beta if self.use_cq and e.quality is not None else 0.0)
+
+    def fallback_pick(self, rejected):
+        eligible = [e for e in rejected if e.passed_cf and e.quality is not None]
+        if not eligible:
+            return None, "no proposal passed C_F, and a C_F-rejected action is never sent"
+        best = max(eligible, key=lambda e: (e.quality, e.logprob, -e.order))
+        return best, f"the C_F-passed proposal with the highest C_Q score ({best.quality:.1f})"

@@ -1,0 +1,226 @@
+"""The `local` planner: a small GPT-2 trained from scratch on the train split's expert steps.
+
+No pretrained generative model can be had offline, so this is the LID-style "fine-tuned LM
+policy": it reads the same text rendering as the critics (pipeline.text.render_state) and
+writes the next action in short form (`putin plate(1001) sink(231)`). Candidates come from
+beam search with their summed log-probabilities; greedy beam search is deterministic.
+A policy that cannot read feedback still honours it in the one way it can: actions named in
+the rejection feedback are excluded from the candidates of that step.
+"""
+from __future__ import annotations
+
+import json
+import math
+import re
+import time
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import torch
+from tokenizers import Tokenizer, models, pre_tokenizers, trainers
+from transformers import GPT2Config, GPT2LMHeadModel, PreTrainedTokenizerFast
+
+from pipeline.env.actions import Action
+from pipeline.env.parser import ActionParseError, extract_action, parse_action
+from pipeline.planners.base import Candidate, PlannerContext, PlannerUsage
+from pipeline.text import RENDERING_VERSION, check_rendering, render_state, short_action
+
+SEP = " => "
+DONE_TEXT = "done"  # = pipeline.tasks.replay.DONE
+SPECIALS = ["[PAD]", "[UNK]", "[BOS]", "[EOS]"]
+META_FILE = "planner_meta.json"
+
+
+class CheckpointError(RuntimeError):
+    pass
+
+
+def build_tokenizer(texts: list[str]) -> PreTrainedTokenizerFast:
+    """Word-level vocabulary over names and verbs; digits one per token so any id can be written."""
+    tok = Tokenizer(models.WordLevel(unk_token="[UNK]"))
+    tok.pre_tokenizer = pre_tokenizers.Sequence([pre_tokenizers.Whitespace(), pre_tokenizers.Digits(individual_digits=True)])
+    tok.train_from_iterator(texts, trainers.WordLevelTrainer(special_tokens=SPECIALS, min_frequency=1))
+    return PreTrainedTokenizerFast(tokenizer_object=tok, pad_token="[PAD]", unk_token="[UNK]", bos_token="[BOS]", eos_token="[EOS]")
+
+
+def detokenize(tokens: list[str]) -> str:
+    text = " ".join(t for t in tokens if t not in SPECIALS)
+    text = re.sub(r"(?<=\d) (?=\d)", "", text)
+    return re.sub(r" ?\( ?(\d+) ?\) ?", r"(\1) ", text).strip()
+
+
+def prompt_text(ctx: PlannerContext) -> str:
+    return render_state(ctx.goal_text, ctx.observation, ctx.history, ctx.goal_classes) + SEP
+
+
+@dataclass
+class TrainExample:
+    prompt: str
+    target: str
+
+
+def _encode(tokenizer, ex: TrainExample, max_length: int) -> dict:
+    p = tokenizer(ex.prompt, add_special_tokens=False)["input_ids"]
+    t = tokenizer(ex.target, add_special_tokens=False)["input_ids"] + [tokenizer.eos_token_id]
+    p = p[-(max_length - len(t)):]  # keep the end of the prompt (history, see-list tail) if too long
+    ids = p + t
+    return {"input_ids": ids, "labels": [-100] * len(p) + t}
+
+
+def _collate(batch, pad_id):
+    n = max(len(b["input_ids"]) for b in batch)
+    ids = torch.full((len(batch), n), pad_id)
+    labels = torch.full((len(batch), n), -100)
+    mask = torch.zeros((len(batch), n), dtype=torch.long)
+    for i, b in enumerate(batch):
+        k = len(b["input_ids"])
+        ids[i, :k], labels[i, :k], mask[i, :k] = torch.tensor(b["input_ids"]), torch.tensor(b["labels"]), 1
+    return {"input_ids": ids, "labels": labels, "attention_mask": mask}
+
+
+def train_local_planner(train: list[TrainExample], val: list[TrainExample], params, out_dir: str | Path) -> dict:
+    """Train a GPT-2 from a config with transformers' Trainer; save model, tokenizer and meta to out_dir."""
+    from datasets import Dataset
+    from transformers import Trainer, TrainingArguments, set_seed
+
+    set_seed(params.seed)
+    out_dir = Path(out_dir)
+    tokenizer = build_tokenizer([e.prompt + " " + e.target for e in train])
+    config = GPT2Config(vocab_size=len(tokenizer), n_positions=params.max_length, n_layer=params.n_layer,
+                        n_head=params.n_head, n_embd=params.n_embd, bos_token_id=tokenizer.bos_token_id,
+                        eos_token_id=tokenizer.eos_token_id, pad_token_id=tokenizer.pad_token_id)
+    model = GPT2LMHeadModel(config)
+    enc = lambda exs: Dataset.from_list([_encode(tokenizer, e, params.max_length) for e in exs])  # noqa: E731
+    train_ds, val_ds = enc(train), enc(val)
+    args = TrainingArguments(
+        output_dir=str(out_dir / "trainer"), per_device_train_batch_size=params.batch_size,
+        per_device_eval_batch_size=params.batch_size, learning_rate=params.learning_rate, num_train_epochs=params.epochs,
+        warmup_steps=0.05, weight_decay=0.01, lr_scheduler_type="cosine", eval_strategy="epoch", save_strategy="no",
+        logging_steps=50, report_to=[], seed=params.seed, use_cpu=not torch.cuda.is_available(),
+        dataloader_num_workers=0, disable_tqdm=False)
+    trainer = Trainer(model=model, args=args, train_dataset=train_ds, eval_dataset=val_ds,
+                      data_collator=lambda b: _collate(b, tokenizer.pad_token_id))
+    start = time.perf_counter()
+    trainer.train()
+    seconds = time.perf_counter() - start
+    val_loss = float(trainer.evaluate()["eval_loss"]) if len(val_ds) else float("nan")
+    model.save_pretrained(out_dir)
+    tokenizer.save_pretrained(out_dir)
+    meta = {"rendering": RENDERING_VERSION, "train_examples": len(train), "val_examples": len(val),
+            "train_seconds": round(seconds, 1), "val_loss": round(val_loss, 4), "parameters": model.num_parameters(),
+            "config": params.model_dump()}
+    (out_dir / META_FILE).write_text(json.dumps(meta, indent=2) + "\n")
+    import shutil
+    shutil.rmtree(out_dir / "trainer", ignore_errors=True)
+    return meta
+
+
+def _rejected_actions(ctx: PlannerContext) -> set[str]:
+    out = set()
+    for f in ctx.feedback:
+        try:
+            out.add(short_action(extract_action(f)))
+        except ActionParseError:
+            pass
+    return out
+
+
+class LocalPlanner:
+    name = "local"
+
+    def __init__(self, model_dir: str | Path, num_beams: int = 4, max_new_tokens: int = 24, threads: int | None = None):
+        model_dir = Path(model_dir)
+        meta_path = model_dir / META_FILE
+        if not meta_path.is_file():
+            raise CheckpointError(f"{meta_path}: planner checkpoint metadata not found (train it: `dvc repro train_planner`)")
+        try:
+            meta = json.loads(meta_path.read_text())
+        except json.JSONDecodeError as e:
+            raise CheckpointError(f"{meta_path}: corrupt ({e})") from None
+        check_rendering(meta.get("rendering"), str(model_dir))
+        try:
+            self.tokenizer = PreTrainedTokenizerFast.from_pretrained(model_dir, local_files_only=True)
+            self.model = GPT2LMHeadModel.from_pretrained(model_dir, local_files_only=True).eval()
+        except Exception as e:  # safetensors / json errors for damaged files
+            raise CheckpointError(f"{model_dir}: cannot load the planner checkpoint ({type(e).__name__}: {e})") from None
+        if threads:
+            torch.set_num_threads(threads)
+        self.meta = meta
+        self.num_beams = num_beams
+        self.max_new_tokens = max_new_tokens
+        self.usage = PlannerUsage()
+        self._beams = lru_cache(maxsize=4096)(self._beam_search)
+
+    def _beam_search(self, prompt: str, k: int) -> tuple[tuple[str, float], ...]:
+        ids = self.tokenizer(prompt, add_special_tokens=False, return_tensors="pt")["input_ids"]
+        limit = self.model.config.n_positions - self.max_new_tokens
+        ids = ids[:, -limit:]
+        with torch.no_grad():
+            out = self.model.generate(ids, attention_mask=torch.ones_like(ids), max_new_tokens=self.max_new_tokens,
+                                      num_beams=k, num_return_sequences=k, do_sample=False, length_penalty=0.0,
+                                      early_stopping=True, output_scores=True, return_dict_in_generate=True,
+                                      eos_token_id=self.tokenizer.eos_token_id, pad_token_id=self.tokenizer.pad_token_id)
+        n_in = ids.shape[1]
+        result = []
+        for seq, score in zip(out.sequences, out.sequences_scores):
+            text = detokenize(self.tokenizer.convert_ids_to_tokens(seq[n_in:].tolist()))
+            result.append((text, float(score)))
+        return tuple(result)
+
+    def propose(self, ctx: PlannerContext, n: int = 1) -> list[Candidate]:
+        rejected = _rejected_actions(ctx)
+        k = max(n, self.num_beams) + len(rejected)
+        start = time.perf_counter()
+        beams = self._beams(prompt_text(ctx), k)
+        self.usage.add(0, 0, time.perf_counter() - start)
+        known = ctx.observation.known()
+        out, seen = [], set()
+        for text, logprob in beams:
+            if text == DONE_TEXT:  # the policy says the task is finished
+                if DONE_TEXT not in seen:
+                    seen.add(DONE_TEXT)
+                    out.append(Candidate(text, None, logprob, "stop"))
+                continue
+            try:
+                action = parse_action(text, known)
+                key = short_action(action)
+            except ActionParseError as e:
+                action, key = None, text
+                err = str(e)
+            else:
+                err = None
+            if key in rejected or key in seen:
+                continue
+            seen.add(key)
+            out.append(Candidate(text, action, logprob if math.isfinite(logprob) else -1e9, err))
+        return out[:n]
+
+    def propose_plan(self, ctx: PlannerContext, max_steps: int) -> list[Candidate]:
+        """Open-loop program: greedy next actions, each assumed to execute (the observation is not updated)."""
+        plan, history = [], list(ctx.history)
+        for _ in range(max_steps):
+            step_ctx = PlannerContext(ctx.goal, ctx.goal_text, ctx.observation, history, [], ctx.goal_classes)
+            cands = self.propose(step_ctx, 1)
+            if not cands or cands[0].action is None:  # done, or text that is no action
+                break
+            plan.append(cands[0])
+            history.append(short_action(cands[0].action))
+            if cands[0].action.verb == "STANDUP" or len(history) > 1 and history[-1] == history[-2]:
+                break
+        return plan
+
+
+def demonstrations(episodes, max_examples: int | None = None) -> list[TrainExample]:
+    """(prompt, next expert action) for every step of every expert plan, plus `done` at the end."""
+    from pipeline.tasks.replay import DONE, expert_steps
+
+    out = []
+    for ep in episodes:
+        for step in expert_steps(ep):
+            ctx = PlannerContext(ep.goal, ep.goal_text, step.observation, step.history, [], ep.goal_classes())
+            out.append(TrainExample(prompt_text(ctx), short_action(step.action) if step.action else DONE))
+    if max_examples is not None and len(out) > max_examples:
+        import random
+        out = random.Random(0).sample(out, max_examples)
+    return out

@@ -1,0 +1,287 @@
+"""The expert: a short valid plan for every episode, found by acting in the simulator.
+
+Strategy (greedy, privileged: it reads the full state):
+  1. choose which objects go where: for every INSIDE/ON predicate, the missing count of objects
+     of that class that do not already serve a predicate, those outside closed containers first;
+  2. carry them in trips of at most two objects per target (the character has two hands); a
+     closed container that receives two objects is opened before the trip (OPEN needs a free
+     hand), one that receives one is opened on arrival; a container that is on is switched off
+     before it is opened (the simulator refuses OPEN on a running appliance);
+  3. objects inside a closed container: walk to the container, open it, grab;
+  4. then CLOSE the CLOSED targets and SWITCHON the SWITCHED_ON targets (a SWITCHON on an open
+     microwave works, an OPEN on a running one does not, hence last).
+Every action is sent to the simulator; a WALK is added only when the next action is not
+feasible from where the character stands (the simulator's closeness is loose: standing at a
+counter is close to what stands on it and beside it). Any action that fails raises
+`ExpertError` naming the episode. `verify_plan` replays a plan from the initial state.
+
+`shortest_plan_length` runs A* over a restricted action set (walk / grab / open / close /
+switchon / switchoff / putin / putback on the goal-relevant ids) with a node budget, for the
+metrics' gap between the expert and the shortest plan on small episodes.
+"""
+from __future__ import annotations
+
+import heapq
+import itertools
+
+from virtualhome_eval.simulation.evolving_graph.environment import EnvironmentState, Relation, State
+
+from pipeline.env.actions import Action
+from pipeline.env.environment import VirtualHomeEnv
+from pipeline.tasks.episode import Episode
+
+
+class ExpertError(RuntimeError):
+    """The expert could not solve an episode (a generator or expert bug): names the episode."""
+
+
+def _name(state: EnvironmentState, node_id: int) -> str:
+    return state.get_node(node_id).class_name
+
+
+def _act(state: EnvironmentState, verb: str, *ids: int) -> Action:
+    return Action(verb, tuple((_name(state, i), i) for i in ids))
+
+
+def _held(state: EnvironmentState, char_id: int) -> set[int]:
+    return set(state.get_node_ids_from(char_id, Relation.HOLDS_RH)) | set(state.get_node_ids_from(char_id, Relation.HOLDS_LH))
+
+
+def _closed_containers(state: EnvironmentState, node_id: int) -> list[int]:
+    out = []
+    for c in sorted(state.get_node_ids_from(node_id, Relation.INSIDE)):
+        n = state.get_node(c)
+        if n.category != "Rooms" and State.CLOSED in n.states:
+            out.append(c)
+    return out
+
+
+def _serves(state: EnvironmentState, episode: Episode, node_id: int) -> bool:
+    """Does this object already count towards one of the goal's INSIDE/ON predicates?"""
+    node = state.get_node(node_id)
+    for p in episode.goal.predicates:
+        if p.obj == node.class_name and node_id in state.get_node_ids_from(node_id, Relation[p.kind]) | set() or (
+                p.obj == node.class_name and p.target_id in state.get_node_ids_from(node_id, Relation[p.kind])):
+            return True
+    return False
+
+
+class _Expert:
+    def __init__(self, episode: Episode, env: VirtualHomeEnv):
+        self.episode = episode
+        self.env = env
+        self.plan: list[str] = []
+
+    @property
+    def state(self) -> EnvironmentState:
+        return self.env.state
+
+    def fail(self, why: str):
+        raise ExpertError(f"episode {self.episode.episode_id} ({self.episode.apartment}, goal: {self.episode.goal_text}): "
+                          f"expert failed: {why}; plan so far: {self.plan}")
+
+    def do(self, action: Action) -> None:
+        result = self.env.step(action)
+        if not result.executed:
+            self.fail(f"{result.action} did not execute ({result.error_type}: {result.message})")
+        self.plan.append(result.action)
+
+    def near_then(self, action: Action, walk_to: int) -> None:
+        """Do `action`, walking to `walk_to` first if it cannot run from here."""
+        result, nxt = self.env.simulate(action)
+        if result.executed:
+            self.env.restore(nxt)
+            self.plan.append(result.action)
+            return
+        self.do(_act(self.state, "WALK", walk_to))
+        self.do(action)
+
+    def ensure_open(self, container: int) -> None:
+        node = self.state.get_node(container)
+        if State.CLOSED not in node.states:
+            return
+        if State.ON in node.states:
+            self.near_then(_act(self.state, "SWITCHOFF", container), container)
+        self.near_then(_act(self.state, "OPEN", container), container)
+
+    def fetch(self, obj: int) -> None:
+        for c in _closed_containers(self.state, obj):
+            self.ensure_open(c)
+        self.near_then(_act(self.state, "GRAB", obj), obj)
+
+    def deliver(self, obj: int, kind: str, target: int) -> None:
+        t = self.state.get_node(target)
+        if kind == "INSIDE" and "CAN_OPEN" in {p.name for p in t.properties} and State.CLOSED in t.states:
+            self.ensure_open(target)
+        self.near_then(_act(self.state, "PUTIN" if kind == "INSIDE" else "PUTBACK", obj, target), target)
+
+    def choose_objects(self) -> list[tuple[int, str, int]]:
+        """(object id, INSIDE/ON, target id) moves that complete every relation predicate."""
+        state, moves, reserved = self.state, [], set()
+        for p in self.episode.goal.predicates:
+            if p.obj is None:
+                continue
+            need = p.count - p.progress(state)
+            if need <= 0:
+                continue
+            free = [n.id for n in state.get_nodes_by_attr("class_name", p.obj)
+                    if n.id not in reserved and not _serves(state, self.episode, n.id)]
+            free.sort(key=lambda i: (bool(_closed_containers(state, i)), i))
+            if len(free) < need:
+                self.fail(f"only {len(free)} free {p.obj} for {p.key()}")
+            for i in free[:need]:
+                reserved.add(i)
+                moves.append((i, p.kind, p.target_id))
+        return moves
+
+    def run(self) -> list[str]:
+        moves = self.choose_objects()
+        by_target: dict[tuple[str, int], list[int]] = {}
+        for obj, kind, target in moves:
+            by_target.setdefault((kind, target), []).append(obj)
+        for (kind, target), objs in by_target.items():
+            for trip in (objs[i:i + 2] for i in range(0, len(objs), 2)):
+                if len(trip) == 2 and kind == "INSIDE":
+                    self.ensure_open(target)  # both hands will be full on arrival
+                for obj in trip:
+                    self.fetch(obj)
+                for obj in trip:
+                    self.deliver(obj, kind, target)
+        for p in self.episode.goal.predicates:
+            if p.kind == "CLOSED" and State.CLOSED not in self.state.get_node(p.target_id).states:
+                self.near_then(_act(self.state, "CLOSE", p.target_id), p.target_id)
+            elif p.kind == "OPEN":
+                self.ensure_open(p.target_id)
+        for p in self.episode.goal.predicates:
+            node = self.state.get_node(p.target_id)
+            if p.kind == "SWITCHED_ON" and State.ON not in node.states:
+                self.near_then(_act(self.state, "SWITCHON", p.target_id), p.target_id)
+            elif p.kind == "SWITCHED_OFF" and State.OFF not in node.states:
+                self.near_then(_act(self.state, "SWITCHOFF", p.target_id), p.target_id)
+        if not self.episode.goal.holds(self.state):
+            unmet = [p.key() for p, ok in zip(self.episode.goal.predicates, self.episode.goal.satisfied(self.state)) if not ok]
+            self.fail(f"goal does not hold after the plan (unmet: {unmet})")
+        return self.plan
+
+
+def expert_plan(episode: Episode, env: VirtualHomeEnv | None = None) -> list[str]:
+    """A short plan (script lines) that reaches the episode's goal; raises ExpertError otherwise."""
+    env, _ = episode.make_env(env)
+    return _Expert(episode, env).run()
+
+
+def verify_plan(episode: Episode, plan: list[str] | None = None, env: VirtualHomeEnv | None = None) -> None:
+    """Replay `plan` (default: the episode's expert plan) from the initial state: every action must
+    execute and the goal must hold at the end, else ExpertError naming the episode."""
+    plan = episode.expert_plan if plan is None else plan
+    env, _ = episode.make_env(env)
+    if episode.goal.holds(env.state):
+        raise ExpertError(f"episode {episode.episode_id}: the goal already holds at the start")
+    if not plan:
+        raise ExpertError(f"episode {episode.episode_id}: empty expert plan")
+    for k, line in enumerate(plan):
+        result = env.step(line)
+        if not result.executed:
+            raise ExpertError(f"episode {episode.episode_id}: expert step {k} {line!r} did not execute "
+                              f"({result.error_type}: {result.message})")
+    if not episode.goal.holds(env.state):
+        raise ExpertError(f"episode {episode.episode_id}: goal {episode.goal_text!r} does not hold after the expert plan")
+
+
+# -- shortest plans on small episodes ---------------------------------------------------------
+
+def _relevant_ids(episode: Episode, state: EnvironmentState) -> tuple[list[int], list[int], list[int]]:
+    """(movable goal objects, containers/targets, everything relevant) for the restricted search."""
+    objs, places = set(), set()
+    for p in episode.goal.predicates:
+        places.add(p.target_id)
+        if p.obj is not None:
+            for n in state.get_nodes_by_attr("class_name", p.obj):
+                objs.add(n.id)
+    for o in list(objs):
+        for rel in (Relation.INSIDE, Relation.ON):
+            places.update(i for i in state.get_node_ids_from(o, rel) if state.get_node(i).category != "Rooms")
+    return sorted(objs), sorted(places), sorted(objs | places)
+
+
+def _state_key(state: EnvironmentState, char_id: int, objs: list[int], places: list[int]):
+    key = [frozenset(state.get_node_ids_from(char_id, r)) for r in (Relation.CLOSE, Relation.INSIDE, Relation.HOLDS_RH, Relation.HOLDS_LH)]
+    for o in objs:
+        key.append(tuple(frozenset(state.get_node_ids_from(o, r)) for r in (Relation.INSIDE, Relation.ON, Relation.CLOSE)))
+    for c in places:
+        key.append(frozenset(s.name for s in state.get_node(c).states))
+    return tuple(key)
+
+
+def _heuristic(episode: Episode, state: EnvironmentState, held: set[int]) -> int:
+    """Admissible: each missing object needs a put, and a grab unless one of its class is held;
+    each unmet state predicate needs an action."""
+    h, missing_by_class = 0, {}
+    for p in episode.goal.predicates:
+        if p.obj is None:
+            h += 0 if p.holds(state) else 1
+        else:
+            r = max(0, p.count - p.progress(state))
+            h += r
+            missing_by_class[p.obj] = missing_by_class.get(p.obj, 0) + r
+    held_by_class = {}
+    for i in held:
+        c = state.get_node(i).class_name
+        held_by_class[c] = held_by_class.get(c, 0) + 1
+    return h + sum(max(0, r - held_by_class.get(c, 0)) for c, r in missing_by_class.items())
+
+
+def shortest_plan_length(episode: Episode, budget: int = 3000, env: VirtualHomeEnv | None = None) -> int | None:
+    """Length of a shortest plan over the restricted action set, or None when the budget
+    (number of expanded states) runs out first."""
+    env, _ = episode.make_env(env)
+    start, char_id = env.state, env.char_id
+    objs, places, relevant = _relevant_ids(episode, start)
+    inside_targets = sorted({p.target_id for p in episode.goal.predicates if p.kind == "INSIDE"})
+    on_targets = sorted({p.target_id for p in episode.goal.predicates if p.kind == "ON"})
+    openable = [c for c in places if "CAN_OPEN" in {p.name for p in start.get_node(c).properties}]
+    switchable = [c for c in places if "HAS_SWITCH" in {p.name for p in start.get_node(c).properties}]
+
+    def actions(state: EnvironmentState, held: set[int]):
+        for i in relevant:
+            yield _act(state, "WALK", i)
+        for o in objs:
+            if o not in held:
+                yield _act(state, "GRAB", o)
+        for c in openable:
+            yield _act(state, "OPEN", c)
+            yield _act(state, "CLOSE", c)
+        for c in switchable:
+            yield _act(state, "SWITCHON", c)
+            yield _act(state, "SWITCHOFF", c)
+        for o in sorted(held):
+            for t in inside_targets:
+                yield _act(state, "PUTIN", o, t)
+            for t in on_targets:
+                yield _act(state, "PUTBACK", o, t)
+
+    counter = itertools.count()
+    g_best = {_state_key(start, char_id, objs, places): 0}
+    frontier = [(_heuristic(episode, start, set()), next(counter), 0, start)]
+    expanded = 0
+    while frontier:
+        _, _, g, state = heapq.heappop(frontier)
+        if episode.goal.holds(state):
+            return g
+        if g > g_best.get(_state_key(state, char_id, objs, places), g):
+            continue
+        expanded += 1
+        if expanded > budget:
+            return None
+        env.restore(state)
+        held = _held(state, char_id)
+        for action in actions(state, held):
+            env.restore(state)
+            result, nxt = env.simulate(action)
+            if not result.executed:
+                continue
+            key = _state_key(nxt, char_id, objs, places)
+            if g + 1 < g_best.get(key, 1 << 30):
+                g_best[key] = g + 1
+                heapq.heappush(frontier, (g + 1 + _heuristic(episode, nxt, _held(nxt, char_id)), next(counter), g + 1, nxt))
+    return None
