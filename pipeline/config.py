@@ -57,6 +57,15 @@ class PlannerBackend(Section):
     max_new_tokens: int = Field(48, ge=1)
     cache_path: str = "data/llm_cache.jsonl"
     replay_only: bool = False
+    plan_max_new_tokens: int = Field(512, ge=1)  # propose_plan (program-style prompt) reply length
+    few_shot: bool = True  # include the fixed hand-written example in the prompts
+    seed: int = 0  # hf: sampling seed (mixed with each prompt's key); openai: sent as `seed` (a hint; not every server obeys)
+    # openai only
+    backoff_base_s: float = Field(1.0, gt=0)  # retry delay base: base * 2**attempt, with jitter
+    backoff_max_s: float = Field(30.0, gt=0)  # upper bound of one retry delay (also caps Retry-After)
+    request_logprobs: bool = True  # ask for token logprobs (dropped automatically when the server rejects it)
+    # hf only
+    device: str = "auto"  # "auto" (cuda when available), "cpu", "cuda", "cuda:1", ...
 
 
 class LocalPlannerParams(Section):

@@ -53,7 +53,10 @@ OUR_RULES = (
     "# putin <obj> <container> puts the object you hold inside the container; putback <obj> <surface> puts it on the surface.\n"
     "# objects inside a closed container are not listed until you open it."
 )
-FORMAT_LINE = "# Just provide the single action command in the format like grab('plate(id:123)')."
+FORMAT_LINE = ("# Just provide the single action command in the format like grab('plate(id:123)').\n"
+               "# If the task goal is already complete, answer done().")  # ours: the agents' stop signal
+STOP_TEXT = "done"  # a Candidate with this text and no action stops the episode (pipeline.agents.base.is_stop)
+_STOP_RE = re.compile(r"^(?:done|stop|finish(?:ed)?|task (?:is )?complete(?:d)?)\s*(?:\(\s*\))?$")
 
 # A fixed, hand-written example (prompt text, not data): ids are made up and match no apartment.
 _EXAMPLE_STATE = (
@@ -358,11 +361,11 @@ def program_prompt(ctx: PlannerContext, max_steps: int, few_shot: bool = True) -
 {state}
 objects = [{objects}]
 
+# Complete the body of the next function: the remaining actions only, one per line, nothing else.
 def {function_name(ctx.goal_text)}():
     # goal: {ctx.goal_text}
 {done}{rejected}"""
-    return Prompt(({"role": "user", "content": body.rstrip() + "\n\n# Complete the body of the last function: the remaining "
-                    "actions only, one per line, nothing else."},), "    ", "program")
+    return Prompt(({"role": "user", "content": body.rstrip()},), "    ", "program")
 
 
 def step_prompt(template: str, ctx: PlannerContext, few_shot: bool = True) -> Prompt:
@@ -395,13 +398,22 @@ def _clip(text: str) -> str:
     return text if len(text) <= MAX_CANDIDATE_TEXT else text[: MAX_CANDIDATE_TEXT - 3] + "..."
 
 
+def is_stop_reply(text: str) -> bool:
+    """`done()`, `done`, "Done." (in quotes or a code fence too): the model says the task is complete."""
+    t = re.sub(r"```[a-z]*", "", text).strip().strip("`'\"*").strip().lower().rstrip(".!;").strip()
+    return bool(_STOP_RE.match(t))
+
+
 def candidates_from_replies(replies: Sequence[Reply], known: dict[int, str]) -> list[Candidate]:
-    """Parse each reply; dedupe by action (unparsed ones by text), keeping the most probable; most probable first."""
+    """Parse each reply; dedupe by action (unparsed ones by text), keeping the most probable; most probable first.
+    A reply that says the task is done is the stop Candidate (text `done`, no action)."""
     best: dict[object, Candidate] = {}
     for r in replies:
         if r.error is not None:
             cand = Candidate(_clip(r.text), None, r.logprob, r.error)
             dedupe_key: object = ("error", r.error)
+        elif is_stop_reply(r.text):
+            cand, dedupe_key = Candidate(STOP_TEXT, None, r.logprob, "stop"), ("stop",)
         else:
             try:
                 action = extract_action(r.text, known)
@@ -442,6 +454,8 @@ def plan_from_reply(reply: Reply, known: dict[int, str], max_steps: int) -> list
                 break  # the model went on to write another function
             continue
         line = re.sub(r"\s+#.*$", "", line).strip()
+        if is_stop_reply(line):
+            break
         try:
             action = extract_action(line, known)
             steps.append(Candidate(action.prompt(), action))

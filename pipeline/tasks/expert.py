@@ -59,17 +59,15 @@ def _closed_containers(state: EnvironmentState, node_id: int) -> list[int]:
 def _serves(state: EnvironmentState, episode: Episode, node_id: int) -> bool:
     """Does this object already count towards one of the goal's INSIDE/ON predicates?"""
     node = state.get_node(node_id)
-    for p in episode.goal.predicates:
-        if p.obj == node.class_name and node_id in state.get_node_ids_from(node_id, Relation[p.kind]) | set() or (
-                p.obj == node.class_name and p.target_id in state.get_node_ids_from(node_id, Relation[p.kind])):
-            return True
-    return False
+    return any(p.obj == node.class_name and p.target_id in state.get_node_ids_from(node_id, Relation[p.kind])
+               for p in episode.goal.predicates)
 
 
 class _Expert:
-    def __init__(self, episode: Episode, env: VirtualHomeEnv):
+    def __init__(self, episode: Episode, env: VirtualHomeEnv, trip_size: int = 2):
         self.episode = episode
         self.env = env
+        self.trip_size = trip_size
         self.plan: list[str] = []
 
     @property
@@ -140,7 +138,7 @@ class _Expert:
         for obj, kind, target in moves:
             by_target.setdefault((kind, target), []).append(obj)
         for (kind, target), objs in by_target.items():
-            for trip in (objs[i:i + 2] for i in range(0, len(objs), 2)):
+            for trip in (objs[i:i + self.trip_size] for i in range(0, len(objs), self.trip_size)):
                 if len(trip) == 2 and kind == "INSIDE":
                     self.ensure_open(target)  # both hands will be full on arrival
                 for obj in trip:
@@ -165,9 +163,19 @@ class _Expert:
 
 
 def expert_plan(episode: Episode, env: VirtualHomeEnv | None = None) -> list[str]:
-    """A short plan (script lines) that reaches the episode's goal; raises ExpertError otherwise."""
-    env, _ = episode.make_env(env)
-    return _Expert(episode, env).run()
+    """A short plan (script lines) that reaches the episode's goal; raises ExpertError otherwise.
+
+    Carrying two objects per trip is usually shorter; carrying one (and opening the target on
+    arrival with the free hand) sometimes is: both are simulated and the shorter plan is kept."""
+    best = None
+    for trip_size in (2, 1):
+        env, _ = episode.make_env(env)
+        plan = _Expert(episode, env, trip_size).run()
+        if best is None or len(plan) < len(best):
+            best = plan
+        if not any(p.obj is not None and p.count > 1 for p in episode.goal.predicates):
+            break  # no trip holds two objects: both sizes give the same plan
+    return best
 
 
 def verify_plan(episode: Episode, plan: list[str] | None = None, env: VirtualHomeEnv | None = None) -> None:
@@ -241,19 +249,28 @@ def shortest_plan_length(episode: Episode, budget: int = 3000, env: VirtualHomeE
     on_targets = sorted({p.target_id for p in episode.goal.predicates if p.kind == "ON"})
     openable = [c for c in places if "CAN_OPEN" in {p.name for p in start.get_node(c).properties}]
     switchable = [c for c in places if "HAS_SWITCH" in {p.name for p in start.get_node(c).properties}]
+    to_close = sorted({p.target_id for p in episode.goal.predicates if p.kind == "CLOSED"})
+    to_switch_on = sorted({p.target_id for p in episode.goal.predicates if p.kind == "SWITCHED_ON"})
 
-    def actions(state: EnvironmentState, held: set[int]):
-        for i in relevant:
-            yield _act(state, "WALK", i)
+    def actions(state: EnvironmentState, held: set[int], after_walk: bool):
+        # Pruning that keeps optimality: a WALK's result depends only on its target, so two in a
+        # row never help; CLOSE and SWITCHON only ever help a goal predicate; SWITCHOFF only an OPEN.
+        if not after_walk:
+            for i in relevant:
+                if i not in held:
+                    yield _act(state, "WALK", i)
         for o in objs:
             if o not in held:
                 yield _act(state, "GRAB", o)
         for c in openable:
             yield _act(state, "OPEN", c)
+        for c in to_close:
             yield _act(state, "CLOSE", c)
-        for c in switchable:
+        for c in to_switch_on:
             yield _act(state, "SWITCHON", c)
-            yield _act(state, "SWITCHOFF", c)
+        for c in switchable:
+            if c in openable:
+                yield _act(state, "SWITCHOFF", c)
         for o in sorted(held):
             for t in inside_targets:
                 yield _act(state, "PUTIN", o, t)
@@ -262,10 +279,11 @@ def shortest_plan_length(episode: Episode, budget: int = 3000, env: VirtualHomeE
 
     counter = itertools.count()
     g_best = {_state_key(start, char_id, objs, places): 0}
-    frontier = [(_heuristic(episode, start, set()), next(counter), 0, start)]
+    # entries: (f, -g: deeper first among equal f, tie-break, g, state, last action was a walk)
+    frontier = [(_heuristic(episode, start, set()), 0, next(counter), 0, start, False)]
     expanded = 0
     while frontier:
-        _, _, g, state = heapq.heappop(frontier)
+        _, _, _, g, state, after_walk = heapq.heappop(frontier)
         if episode.goal.holds(state):
             return g
         if g > g_best.get(_state_key(state, char_id, objs, places), g):
@@ -273,9 +291,8 @@ def shortest_plan_length(episode: Episode, budget: int = 3000, env: VirtualHomeE
         expanded += 1
         if expanded > budget:
             return None
-        env.restore(state)
         held = _held(state, char_id)
-        for action in actions(state, held):
+        for action in actions(state, held, after_walk):
             env.restore(state)
             result, nxt = env.simulate(action)
             if not result.executed:
@@ -283,5 +300,6 @@ def shortest_plan_length(episode: Episode, budget: int = 3000, env: VirtualHomeE
             key = _state_key(nxt, char_id, objs, places)
             if g + 1 < g_best.get(key, 1 << 30):
                 g_best[key] = g + 1
-                heapq.heappush(frontier, (g + 1 + _heuristic(episode, nxt, _held(nxt, char_id)), next(counter), g + 1, nxt))
+                f = g + 1 + _heuristic(episode, nxt, _held(nxt, char_id))
+                heapq.heappush(frontier, (f, -(g + 1), next(counter), g + 1, nxt, action.verb == "WALK"))
     return None

@@ -1,0 +1,63 @@
+"""Agents by method name, as params.yaml's evaluation.methods lists them."""
+from __future__ import annotations
+
+from pipeline.agents.base import Agent
+from pipeline.agents.baselines import DGAPAgent, InnerMonologueAgent, LIDAgent, MLDTAgent, ProgPromptAgent, TreePlannerAgent
+from pipeline.agents.ddcg import DDCGAgent
+
+METHODS = ("lid", "inner_monologue", "dgap", "progprompt", "tree_planner", "mldt", "ddcg", "ddcg_no_cf", "ddcg_no_cq")
+DEFAULT_TAU = 7.0
+DEFAULT_BETA = 1.0
+DEFAULT_N_CANDIDATES = 4
+
+_CRITIC_ALIASES = {"feasibility": ("feasibility", "cf", "c_f"), "quality": ("quality", "cq", "c_q"), "dgap": ("dgap",)}
+
+
+def _critic(critics: dict, name: str, method: str, needed: bool = True):
+    for k in _CRITIC_ALIASES[name]:
+        if critics.get(k) is not None:
+            return critics[k]
+    if needed:
+        raise ValueError(f"method {method!r} needs critics[{name!r}]; got {sorted(k for k, v in critics.items() if v is not None)}")
+    return None
+
+
+def make_agent(method: str, planner, critics: dict | None, params, *, tau: float | None = None, beta: float | None = None,
+               dgap_threshold: float | None = None, n_candidates: int | None = None, timeout_s: float | None = None,
+               **method_kwargs) -> Agent:
+    """Build one agent.
+
+    planner: a pipeline.planners.base.Planner. critics: {'feasibility': C_F, 'quality': C_Q,
+    'dgap': DGAP's regressor}, only those the method uses are required. params: the evaluation
+    section (pipeline.config.EvaluationParams, or the whole Params): max_retries, fallback,
+    selection, feasibility_threshold, and planner_timeout_s / num_candidates where present.
+    tau, beta (DDCG), dgap_threshold (DGAP, default tau) are chosen on validation by the caller.
+    method_kwargs go to the agent's constructor (e.g. n_plans for tree_planner).
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; known: {', '.join(METHODS)}")
+    critics = critics or {}
+    ev = getattr(params, "evaluation", params)
+    n = int(n_candidates if n_candidates is not None else getattr(ev, "num_candidates", DEFAULT_N_CANDIDATES))
+    timeout = timeout_s if timeout_s is not None else getattr(ev, "planner_timeout_s", None)
+    tau = DEFAULT_TAU if tau is None else float(tau)
+    beta = DEFAULT_BETA if beta is None else float(beta)
+    guided = dict(n_candidates=n, max_retries=ev.max_retries, fallback=ev.fallback, selection=ev.selection, timeout_s=timeout)
+
+    if method == "lid":
+        return LIDAgent(planner, timeout_s=timeout, **method_kwargs)
+    if method == "inner_monologue":
+        return InnerMonologueAgent(planner, n_candidates=n, timeout_s=timeout, **method_kwargs)
+    if method == "dgap":
+        return DGAPAgent(planner, _critic(critics, "dgap", method), threshold=tau if dgap_threshold is None else dgap_threshold,
+                         **guided, **method_kwargs)
+    if method == "progprompt":
+        return ProgPromptAgent(planner, timeout_s=timeout, **method_kwargs)
+    if method == "tree_planner":
+        return TreePlannerAgent(planner, n_candidates=n, timeout_s=timeout, **method_kwargs)
+    if method == "mldt":
+        return MLDTAgent(planner, timeout_s=timeout, **method_kwargs)
+    use_cf, use_cq = method in ("ddcg", "ddcg_no_cq"), method in ("ddcg", "ddcg_no_cf")
+    return DDCGAgent(planner, _critic(critics, "feasibility", method, use_cf), _critic(critics, "quality", method, use_cq),
+                     tau=tau, beta=beta, use_cf=use_cf, use_cq=use_cq, feasibility_threshold=ev.feasibility_threshold,
+                     **guided, **method_kwargs)

@@ -1,0 +1,75 @@
+"""Every synthesized label is checked in the simulator."""
+import pytest
+
+from pipeline.critics.synthesis import SentenceSimilarity, hard_negatives, natural, perturbations, synthesize
+from pipeline.env.actions import Action
+from pipeline.env.parser import parse_action
+from pipeline.tasks.replay import expert_steps
+from pipeline.text import render_critic_input
+from tests.fixtures import kitchen_episode
+
+
+@pytest.fixture(scope="module")
+def similarity():
+    return SentenceSimilarity()
+
+
+@pytest.fixture(scope="module")
+def data(similarity):
+    eps = [kitchen_episode(2, "k2"), kitchen_episode(1, "t1", into="table")]
+    return eps, synthesize(eps, "train", None, seed=0, negatives_per_state=6, suboptimal_per_state=3, similarity=similarity, progress=False)
+
+
+def test_parts_and_ranges(data):
+    _, (df, stats) = data
+    assert set(df.kind) == {"expert", "hard_negative", "suboptimal"}
+    assert (df[df.kind == "expert"].score == 10).all()
+    assert (df[df.kind == "hard_negative"].score < 3).all() and (df[df.kind == "hard_negative"].feasible == 0).all()
+    sub = df[df.kind == "suboptimal"]
+    assert ((sub.score >= 3) & (sub.score <= 9)).all() and (sub.feasible == 1).all()
+    assert stats.rows_by_kind["expert"] == 2 * 4 + 2 + 4
+
+
+def test_every_perturbation_kind_is_rejected_by_the_simulator():
+    """Every hard negative, re-run in the state it was judged in, fails; all kinds occur."""
+    import random
+    seen = set()
+    for ep in [kitchen_episode(2, "k"), kitchen_episode(2, "t", into="table")]:
+        for step in expert_steps(ep, include_final=False):
+            rng = random.Random(step.t)
+            for kind, text, branch in perturbations(step.env, step.observation, step.action, rng):
+                snap = step.env.state
+                if branch is not None:
+                    step.env.restore(branch)
+                executed = step.env.simulate(text)[0].executed
+                step.env.restore(snap)
+                if not executed:
+                    seen.add(kind)
+            for kind, text, judged in hard_negatives(step.env, step.observation, step.action, rng, 20):
+                assert judged is not None
+                if kind != "grab_hands_full":  # judged in a branch where both hands were filled first
+                    assert not step.env.simulate(text)[0].executed, (kind, text)
+                    assert step.env.state is not None
+    assert {"grab_far", "grab_hands_full", "putin_not_holding", "putback_not_holding", "unknown_id", "not_visible",
+            "malformed", "close_closed", "open_open", "putin_closed"} <= seen, seen
+
+
+def test_suboptimal_rows_are_feasible_in_the_simulator(data):
+    eps, (df, _) = data
+    by_id = {e.episode_id: e for e in eps}
+    checked = 0
+    for ep in eps:
+        for step in expert_steps(by_id[ep.episode_id], include_final=False):
+            prefix = render_critic_input(ep.goal_text, step.observation, step.history, "", ep.goal_classes())
+            rows = df[(df.episode_id == ep.episode_id) & (df.kind == "suboptimal")]
+            for _, r in rows.iterrows():
+                if r.text.startswith(prefix.rsplit(" || action: ", 1)[0] + " || action: "):
+                    assert step.env.is_feasible(parse_action(r.action)), r.action
+                    checked += 1
+    assert checked > 0
+
+
+def test_similarity_orders_actions(similarity):
+    expert = natural(Action("PUTIN", (("plate", 1), ("microwave", 2))))
+    sims = similarity(expert, [natural(Action("PUTIN", (("plate", 1), ("sink", 3)))), natural(Action("WALK", (("bathroom", 4),)))])
+    assert sims[0] > sims[1]
