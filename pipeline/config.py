@@ -33,6 +33,14 @@ class EpisodesParams(Section):
     held_out_destination_fraction: float = Field(0.25, ge=0.0, lt=1.0)
     held_out_pair_fraction: float = Field(0.2, ge=0.0, lt=1.0)  # object-target pairs kept for Novel Tasks
     max_generation_attempts: int = Field(200, ge=1)
+    # share of Novel Scenes episodes in held-out apartments (the rest: train apartments, goal objects at
+    # held-out destinations); only when the apartment directory holds more than one apartment
+    novel_scenes_apartment_fraction: float = Field(0.5, ge=0.0, le=1.0)
+    # share of Novel Tasks episodes that are longer conjunctions (max_predicates+1 .. 4 predicates); the rest
+    # use a held-out object-target pair; only when max_predicates < 4 and held_out_pair_fraction > 0
+    novel_tasks_longer_fraction: float = Field(0.5, ge=0.0, le=1.0)
+    shortest_plan_episodes: int = Field(30, ge=0)  # small episodes whose shortest plan is searched (metrics)
+    shortest_plan_budget: int = Field(2000, ge=1)  # expanded states per search
 
     @model_validator(mode="after")
     def _ranges(self):

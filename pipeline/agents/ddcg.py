@@ -15,9 +15,10 @@ a better-weighted one failed τ; Eq. 3's support is still the safe set, as Lemma
 Choices the paper leaves open, stated:
   - Feedback accumulates over the rounds of one step and is cleared when the step ends.
   - A proposal already rejected at this step is not scored again (same state, same verdict).
-  - `widen_on_retry`: round k asks for n*(k+1) candidates. A chat model reads the feedback and
-    proposes something else; the local policy cannot read text, so for it the closest form of
-    "reconsider" is a wider beam with the rejected actions excluded.
+  - Reconsidering: a chat model reads the feedback and proposes something else; the local
+    policy cannot read text, but it drops the actions named in ctx.feedback from its beam
+    (pipeline.planners.local), so each round brings new candidates. For a planner that does
+    neither, `widen_on_retry=True` makes round k ask for n*(k+1) candidates (off by default).
   - Duplicate candidates (same parsed action, different text) are one action with
     pi(a) = sum of their probabilities.
   - Unparsable candidates go to the critics as raw text (C_F is trained on syntax-breaking
@@ -64,7 +65,7 @@ class GuidedAgent(AgentBase):
     """The propose / judge / retry / fallback loop shared by DDCG (two critics) and DGAP (one)."""
 
     def __init__(self, planner, *, n_candidates: int = 4, max_retries: int = 5, fallback: str = "best_rejected",
-                 selection: str = "argmax", widen_on_retry: bool = True, patience: int = 2, timeout_s: float | None = None):
+                 selection: str = "argmax", widen_on_retry: bool = False, patience: int = 2, timeout_s: float | None = None):
         super().__init__(planner, timeout_s=timeout_s)
         if fallback not in ("best_rejected", "stop"):
             raise ValueError(f"fallback must be 'best_rejected' or 'stop', got {fallback!r}")

@@ -29,8 +29,9 @@ def make_agent(method: str, planner, critics: dict | None, params, *, tau: float
 
     planner: a pipeline.planners.base.Planner. critics: {'feasibility': C_F, 'quality': C_Q,
     'dgap': DGAP's regressor}, only those the method uses are required. params: the evaluation
-    section (pipeline.config.EvaluationParams, or the whole Params): max_retries, fallback,
-    selection, feasibility_threshold, and planner_timeout_s / num_candidates where present.
+    section (pipeline.config.EvaluationParams) or the whole Params: max_retries, fallback,
+    selection, feasibility_threshold; planner_timeout_s where present; num_candidates from
+    params.planner when the whole Params is given (else n_candidates, default 4).
     tau, beta (DDCG), dgap_threshold (DGAP, default tau) are chosen on validation by the caller.
     method_kwargs go to the agent's constructor (e.g. n_plans for tree_planner).
     """
@@ -38,7 +39,9 @@ def make_agent(method: str, planner, critics: dict | None, params, *, tau: float
         raise ValueError(f"unknown method {method!r}; known: {', '.join(METHODS)}")
     critics = critics or {}
     ev = getattr(params, "evaluation", params)
-    n = int(n_candidates if n_candidates is not None else getattr(ev, "num_candidates", DEFAULT_N_CANDIDATES))
+    if n_candidates is None:  # the planner section's num_candidates when the whole Params is given
+        n_candidates = getattr(getattr(params, "planner", None), "num_candidates", None) or getattr(ev, "num_candidates", None)
+    n = int(n_candidates or DEFAULT_N_CANDIDATES)
     timeout = timeout_s if timeout_s is not None else getattr(ev, "planner_timeout_s", None)
     tau = DEFAULT_TAU if tau is None else float(tau)
     beta = DEFAULT_BETA if beta is None else float(beta)

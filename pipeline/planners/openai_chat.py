@@ -34,6 +34,10 @@ from pipeline.planners.prompts import TEMPLATES, Prompt, Reply, action_line_end,
 _RETRY_STATUS = {408, 409, 425, 429}
 _MODEL_MISSING_RE = re.compile(r"model.*(not[ _]?found|does not exist|not exist|unknown|no such|invalid|not available|not loaded|pull)"
                                r"|(unknown|invalid|no such)[ _]model|model_not_found", re.IGNORECASE | re.DOTALL)
+# What a 400 says when a server does not support one of the optional fields we send.
+_OPTIONAL_FIELDS = {"logprobs": re.compile(r"logprob", re.IGNORECASE),
+                    "seed": re.compile(r"\bseed\b", re.IGNORECASE),
+                    "n": re.compile(r"['\"`]n['\"`]|\bn\b\s*(?:must|should|is|>|=|parameter)|\bchoices\b|parameter n\b", re.IGNORECASE)}
 _BEARER_RE = re.compile(r"(?i)(bearer\s+|authorization\W{0,3}\s*|api[_-]?key\W{0,3}\s*)[A-Za-z0-9._\-~+/=]{6,}")
 
 
@@ -123,8 +127,8 @@ class OpenAIChatPlanner:
         self.cache = cache
         self.name = f"openai:{model}"
         self.usage = PlannerUsage()
-        self._send_logprobs = self.request_logprobs  # turned off when the server rejects the parameter
-        self._send_n = True  # turned off when the server rejects n > 1
+        self._dropped: set[str] = set()  # optional request fields this server rejected (logprobs, seed, n): not sent again
+        self._max_tokens_field = "max_tokens"  # "max_completion_tokens" for servers that want that name
         self._reached = False  # the endpoint has answered at least once
         self._client: httpx.Client | None = None
         self._rng = random.Random()
@@ -226,13 +230,10 @@ class OpenAIChatPlanner:
         attempt = 0
         while True:
             payload = {"model": self.model, "messages": messages, "temperature": params["temperature"],
-                       "max_tokens": params["max_tokens"]}
-            if params["n"] > 1 and self._send_n:
-                payload["n"] = params["n"]
-            if self._send_logprobs:
-                payload["logprobs"] = True
-            if "seed" in params:
-                payload["seed"] = params["seed"]
+                       self._max_tokens_field: params["max_tokens"]}
+            optional = {"n": params["n"] if params["n"] > 1 else None, "logprobs": True if params["logprobs"] else None,
+                        "seed": params.get("seed")}
+            payload.update({k: v for k, v in optional.items() if v is not None and k not in self._dropped})
             retry_after = None
             try:
                 resp = self._client.post(url, json=payload, headers=self._headers())
@@ -264,11 +265,13 @@ class OpenAIChatPlanner:
                 if status in (400, 422):
                     if _MODEL_MISSING_RE.search(msg) and self.model.lower() in msg.lower():
                         raise PlannerError(f"model {self.model!r} does not exist at {self.base_url} (HTTP {status}): {msg}")
-                    if self._send_logprobs and "logprob" in msg.lower():
-                        self._send_logprobs = False  # ask again without it (not counted as a retry)
+                    # a server without an optional feature: ask again without it (not counted as a retry)
+                    if self._max_tokens_field == "max_tokens" and "max_completion_tokens" in msg:
+                        self._max_tokens_field = "max_completion_tokens"
                         continue
-                    if self._send_n and params["n"] > 1 and re.search(r"\bn\b|choices", msg):
-                        self._send_n = False
+                    rejected = next((f for f, pattern in _OPTIONAL_FIELDS.items() if f in payload and pattern.search(msg)), None)
+                    if rejected is not None:
+                        self._dropped.add(rejected)
                         continue
                     return self._record(error=f"the endpoint rejected the request (HTTP {status}): {msg}",
                                         latency=time.perf_counter() - started)

@@ -1,0 +1,141 @@
+# Validated by pipeline/config.py (unknown keys and wrong types are errors).
+episodes:
+  seed: 0
+  apartment_dir: ../shared/virtualhome/scenes
+  held_out_apartments:
+  - TrimmedTestScene3
+  - TrimmedTestScene6
+  n_train: 400
+  n_validation: 60
+  n_in_distribution: 100
+  n_novel_scenes: 100
+  n_novel_tasks: 100
+  min_predicates: 1
+  max_predicates: 3
+  max_count: 2
+  distractors: 3
+  held_out_destination_fraction: 0.25
+  held_out_pair_fraction: 0.2
+  max_generation_attempts: 200
+  novel_scenes_apartment_fraction: 0.5
+  novel_tasks_longer_fraction: 0.5
+  shortest_plan_episodes: 30
+  shortest_plan_budget: 2000
+planner:
+  backend:
+    type: local
+    base_url: https://api.openai.com/v1
+    model: gpt-4
+    api_key_env: OPENAI_API_KEY
+    timeout_s: 30.0
+    max_retries: 4
+    prompt: replanning
+    model_path: null
+    temperature: 0.0
+    max_new_tokens: 48
+    cache_path: data/llm_cache.jsonl
+    replay_only: false
+    plan_max_new_tokens: 512
+    few_shot: true
+    seed: 0
+    backoff_base_s: 1.0
+    backoff_max_s: 30.0
+    request_logprobs: true
+    device: auto
+  local:
+    n_layer: 4
+    n_head: 4
+    n_embd: 128
+    max_length: 320
+    epochs: 6.0
+    batch_size: 16
+    learning_rate: 0.001
+    seed: 0
+    max_train_examples: 6000
+  num_candidates: 4
+synthesis:
+  seed: 0
+  negatives_per_state: 2
+  suboptimal_per_state: 3
+  beam_candidates: 4
+  max_train_states: 3000
+  max_eval_states: 300
+critics:
+  preset: cpu
+  table1_backbone: roberta-base
+  feasibility:
+    backbone: minilm
+    num_layers: 3
+    max_length: 256
+    learning_rate: 5.0e-05
+    weight_decay: 0.01
+    warmup_ratio: 0.1
+    batch_size: 32
+    epochs: 2.0
+    seed: 42
+    max_train_rows: 4000
+    max_val_rows: 800
+    evals_per_epoch: 1
+  quality:
+    backbone: minilm
+    num_layers: 3
+    max_length: 256
+    learning_rate: 5.0e-05
+    weight_decay: 0.01
+    warmup_ratio: 0.1
+    batch_size: 32
+    epochs: 2.0
+    seed: 42
+    max_train_rows: 4000
+    max_val_rows: 800
+    evals_per_epoch: 1
+  dgap:
+    backbone: minilm
+    num_layers: 3
+    max_length: 256
+    learning_rate: 5.0e-05
+    weight_decay: 0.01
+    warmup_ratio: 0.1
+    batch_size: 32
+    epochs: 2.0
+    seed: 42
+    max_train_rows: 4000
+    max_val_rows: 800
+    evals_per_epoch: 1
+  scoring:
+    batch_size: 64
+    quantize: true
+    cache_size: 100000
+    num_threads: null
+evaluation:
+  seed: 0
+  max_steps: 70
+  max_retries: 5
+  fallback: best_rejected
+  selection: argmax
+  tau_grid:
+  - 3.0
+  - 5.0
+  - 7.0
+  - 8.0
+  - 9.0
+  beta_grid:
+  - 0.5
+  - 1.0
+  - 2.0
+  - 5.0
+  feasibility_threshold: 0.5
+  episodes_per_split: null
+  validation_episodes: 40
+  task_runner: processes
+  workers: 2
+  methods:
+  - lid
+  - inner_monologue
+  - dgap
+  - progprompt
+  - tree_planner
+  - mldt
+  - ddcg
+  - ddcg_no_cf
+  - ddcg_no_cq

@@ -1,0 +1,58 @@
+"""Prefect flows of the `synthesize`, `train_cf` / `train_cq` / `train_dgap` and `evaluate_critics` stages."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from prefect import flow
+
+from pipeline.config import CriticTrainParams, SynthesisParams
+from pipeline.io import atomic_path, write_json, write_parquet
+
+SPLITS = ("train", "validation", "in_distribution", "novel_scenes", "novel_tasks")
+
+
+@flow(name="synthesize-critic-data", log_prints=False, persist_result=False)
+def synthesize_flow(params: SynthesisParams, episodes_dir: str, planner_dir: str, out_dir: str, report_path: str) -> dict:
+    from pipeline.critics.synthesis import SentenceSimilarity, synthesize
+    from pipeline.planners.local import LocalPlanner
+    from pipeline.tasks.splits import load_split
+
+    planner = LocalPlanner(planner_dir, num_beams=max(1, params.beam_candidates)) if params.beam_candidates else None
+    similarity = SentenceSimilarity()
+    stats, frames = {}, {}
+    for split in SPLITS:
+        episodes = load_split(Path(episodes_dir) / f"{split}.parquet")
+        cap = params.max_train_states if split == "train" else params.max_eval_states
+        df, st = synthesize(episodes, split, planner, seed=params.seed, max_states=cap,
+                            negatives_per_state=params.negatives_per_state, suboptimal_per_state=params.suboptimal_per_state,
+                            beam_candidates=params.beam_candidates, similarity=similarity)
+        frames[split], stats[split] = df, st.to_dict()
+    with atomic_path(out_dir) as tmp:  # all splits appear together or not at all
+        tmp.mkdir()
+        for split, df in frames.items():
+            write_parquet(df, tmp / f"{split}.parquet")
+    write_json(stats, report_path)
+    return stats
+
+
+@flow(name="train-critic", log_prints=False, persist_result=False)
+def train_critic_flow(kind: str, params: CriticTrainParams, data_dir: str, out_dir: str, report_path: str) -> dict:
+    from pipeline.critics.model import load_critic_data, train_critic
+
+    train = load_critic_data(Path(data_dir) / "train.parquet")
+    val = load_critic_data(Path(data_dir) / "validation.parquet")
+    with atomic_path(out_dir) as tmp:
+        meta = train_critic(kind, train, val, params, tmp)
+    write_json(meta, report_path)
+    return meta
+
+
+@flow(name="evaluate-critics", log_prints=False, persist_result=False)
+def evaluate_critics_flow(model_dirs: dict[str, str], data_dir: str, report_path: str) -> dict:
+    from pipeline.critics.evaluation import evaluate_critics
+    from pipeline.critics.model import load_critic_data
+
+    data = {s: load_critic_data(Path(data_dir) / f"{s}.parquet") for s in SPLITS if s != "train"}
+    metrics = evaluate_critics(model_dirs["feasibility"], model_dirs["quality"], model_dirs["dgap"], data)
+    write_json(metrics, report_path)
+    return metrics

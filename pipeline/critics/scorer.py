@@ -1,0 +1,224 @@
+"""Loading a trained critic for online planning: batched scoring, a cache keyed by input text, optional
+dynamic int8 quantisation, and clear errors for missing, corrupt or mismatched checkpoints.
+
+    cf = load_critic("models/critic_feasibility")     # -> FeasibilityCritic (p_feasible)
+    cq = load_critic("models/critic_quality")         # -> QualityCritic (score)
+    cf.p_feasible(texts); cq.score(texts)              # one forward pass per `batch_size` uncached texts
+"""
+from __future__ import annotations
+
+import json
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.critics.model import CRITIC_KINDS, META_FILE, encode
+from pipeline.text import check_rendering
+
+WEIGHT_FILES = ("model.safetensors", "pytorch_model.bin")
+
+
+class CriticLoadError(ValueError):
+    """A critic directory that exists but cannot be used (bad meta, corrupt weights, wrong files)."""
+
+
+def read_meta(path: str | Path) -> dict:
+    """The checkpoint's critic_meta.json, checked: present, JSON, a known kind, the current text rendering."""
+    d = Path(path)
+    if not d.is_dir():
+        raise FileNotFoundError(f"{d}: critic checkpoint directory not found (train it first: `dvc repro`)")
+    meta_path = d / META_FILE
+    if not meta_path.is_file():
+        raise FileNotFoundError(f"{meta_path}: critic meta file not found; {d} is not a trained critic")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CriticLoadError(f"{meta_path}: not valid JSON ({e})") from None
+    if not isinstance(meta, dict) or meta.get("kind") not in CRITIC_KINDS:
+        raise CriticLoadError(f"{meta_path}: 'kind' must be one of {CRITIC_KINDS}, found {meta.get('kind') if isinstance(meta, dict) else meta!r}")
+    check_rendering(meta.get("rendering_version"), f"critic {d}")
+    return meta
+
+
+def _weights_file(d: Path) -> Path:
+    for name in WEIGHT_FILES:
+        if (d / name).is_file():
+            return d / name
+    raise FileNotFoundError(f"{d / WEIGHT_FILES[0]}: critic weights file not found")
+
+
+def _load_model(d: Path):
+    from transformers import AutoModelForSequenceClassification, AutoTokenizer
+    from transformers.utils import logging as hf_logging
+
+    config = d / "config.json"
+    if not config.is_file():
+        raise FileNotFoundError(f"{config}: critic model config not found")
+    try:
+        json.loads(config.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CriticLoadError(f"{config}: critic model config is not valid JSON ({e})") from None
+    weights = _weights_file(d)
+    if weights.suffix == ".safetensors":
+        _check_safetensors(weights)
+    verbosity = hf_logging.get_verbosity()
+    hf_logging.set_verbosity_error()
+    try:
+        model = AutoModelForSequenceClassification.from_pretrained(str(d), local_files_only=True)
+    except Exception as e:
+        raise CriticLoadError(f"{weights}: critic weights could not be loaded ({type(e).__name__}: {e})") from None
+    finally:
+        hf_logging.set_verbosity(verbosity)
+    try:
+        tokenizer = AutoTokenizer.from_pretrained(str(d), local_files_only=True)
+    except Exception as e:
+        raise CriticLoadError(f"{d}: critic tokenizer files are missing or corrupt ({type(e).__name__}: {e})") from None
+    if model.config.num_labels != 1:
+        raise CriticLoadError(f"{d / 'config.json'}: a critic has one output, this model has {model.config.num_labels}")
+    return tokenizer, model
+
+
+def _check_safetensors(path: Path) -> None:
+    """A safetensors file is an 8-byte header size, a JSON header, then the tensor bytes: check all three add up,
+    so a truncated or overwritten file is reported by name (instead of failing somewhere inside torch)."""
+    try:
+        with path.open("rb") as f:
+            n = int.from_bytes(f.read(8), "little")
+            if not 2 <= n <= 100_000_000:
+                raise ValueError(f"header size {n} is implausible")
+            header = json.loads(f.read(n))
+        end = max((v["data_offsets"][1] for k, v in header.items() if k != "__metadata__"), default=0)
+        size = path.stat().st_size
+        if size != 8 + n + end:
+            raise ValueError(f"file is {size} bytes, its header describes {8 + n + end}")
+    except Exception as e:
+        raise CriticLoadError(f"{path}: critic weights file is corrupt or truncated ({type(e).__name__}: {e})") from None
+
+
+class _Critic:
+    """Shared machinery: texts -> one number each, in batches, uncached texts only."""
+
+    def __init__(self, path: str | Path, *, batch_size: int = 64, cache_size: int = 100_000, quantize: bool = False,
+                 num_threads: int | None = None):
+        import torch
+
+        if num_threads is not None:
+            torch.set_num_threads(num_threads)
+        self.path = Path(path)
+        self.meta = read_meta(self.path)
+        self.kind = self.meta["kind"]
+        self.max_length = int(self.meta.get("max_length", 256))
+        self.batch_size = max(1, int(batch_size))
+        self.cache_size = max(0, int(cache_size))
+        self.quantized = bool(quantize)
+        self.tokenizer, model = _load_model(self.path)
+        model.eval()
+        if quantize:
+            model = quantize_dynamic_int8(model)
+        self.model = model
+        self._cache: OrderedDict[str, float] = OrderedDict()
+        self.hits = self.misses = 0
+
+    # -- raw model output -------------------------------------------------------------------
+    def _forward(self, texts: list[str]) -> np.ndarray:
+        import torch
+
+        out = np.empty(len(texts), dtype=np.float64)
+        # Sorting by length keeps each batch's padding small.
+        order = sorted(range(len(texts)), key=lambda i: len(texts[i]))
+        with torch.inference_mode():
+            for start in range(0, len(order), self.batch_size):
+                idx = order[start:start + self.batch_size]
+                enc = encode(self.tokenizer, [texts[i] for i in idx], self.max_length, padding=True, return_tensors="pt")
+                logits = self.model(**enc).logits.reshape(-1).double().numpy()
+                out[idx] = self._transform(logits)
+        return out
+
+    def _transform(self, raw: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _values(self, texts) -> np.ndarray:
+        if isinstance(texts, str):
+            raise TypeError("pass a list of texts, not one string")
+        texts = list(texts)
+        for t in texts:
+            if not isinstance(t, str):
+                raise TypeError(f"critic inputs must be strings, got {type(t).__name__}")
+        if self.cache_size == 0:
+            self.misses += len(texts)
+            return self._forward(texts)
+        result = np.empty(len(texts), dtype=np.float64)
+        todo: dict[str, list[int]] = {}
+        for i, t in enumerate(texts):
+            v = self._cache.get(t)
+            if v is None:
+                todo.setdefault(t, []).append(i)
+            else:
+                self._cache.move_to_end(t)
+                result[i] = v
+        self.hits += len(texts) - sum(len(v) for v in todo.values())
+        self.misses += sum(len(v) for v in todo.values())
+        if todo:
+            new = list(todo)
+            for t, v in zip(new, self._forward(new)):
+                result[todo[t]] = v
+                self._cache[t] = float(v)
+            while len(self._cache) > self.cache_size:
+                self._cache.popitem(last=False)
+        return result
+
+    def clear_cache(self) -> None:
+        self._cache.clear()
+        self.hits = self.misses = 0
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({str(self.path)!r}, quantized={self.quantized})"
+
+
+class FeasibilityScorer(_Critic):
+    """C_F: P(feasible) per candidate text."""
+
+    def _transform(self, raw):
+        return 1.0 / (1.0 + np.exp(-raw))
+
+    def p_feasible(self, texts: list[str]) -> np.ndarray:
+        return self._values(texts)
+
+
+class QualityScorer(_Critic):
+    """C_Q or DGAP's critic: a score on the 0-10 label scale per candidate text."""
+
+    def _transform(self, raw):
+        return raw * float(self.meta.get("label_scale", 1.0)) + float(self.meta.get("label_center", 0.0))
+
+    def score(self, texts: list[str]) -> np.ndarray:
+        return self._values(texts)
+
+
+def quantize_dynamic_int8(model):
+    """Dynamic int8 for the Linear layers (weights int8, activations quantised per batch); CPU only."""
+    import warnings
+
+    import torch
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # torch.ao.quantization's deprecation notice
+        return torch.ao.quantization.quantize_dynamic(model, {torch.nn.Linear}, dtype=torch.qint8)
+
+
+def load_critic(path: str | Path, *, batch_size: int = 64, cache_size: int = 100_000, quantize: bool = False,
+                num_threads: int | None = None) -> FeasibilityScorer | QualityScorer:
+    """A trained critic directory -> FeasibilityScorer (kind 'feasibility') or QualityScorer ('quality', 'dgap').
+
+    Raises FileNotFoundError (missing directory, meta or weights), CriticLoadError (corrupt files) or
+    pipeline.text.RenderingMismatch (trained on another text rendering), each naming the file."""
+    kind = read_meta(path)["kind"]
+    cls = FeasibilityScorer if kind == "feasibility" else QualityScorer
+    return cls(path, batch_size=batch_size, cache_size=cache_size, quantize=quantize, num_threads=num_threads)
+
+
+def load_critic_from_params(path: str | Path, scoring) -> FeasibilityScorer | QualityScorer:
+    """load_critic with a `pipeline.config.CriticScoringParams`."""
+    return load_critic(path, batch_size=scoring.batch_size, cache_size=scoring.cache_size, quantize=scoring.quantize,
+                       num_threads=scoring.num_threads)

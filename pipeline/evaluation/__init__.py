@@ -1,0 +1,1 @@
+"""Online evaluation: every method on every split, fanned out by a Prefect task runner, resumable."""

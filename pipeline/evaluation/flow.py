@@ -1,0 +1,71 @@
+"""Prefect flows of the `tune`, `evaluate` and `ablations` stages."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+from prefect import flow
+
+from pipeline.config import Params
+from pipeline.evaluation.runner import EvalSpec, read_records, run_jobs
+from pipeline.io import read_parquet, write_json
+from pipeline.reports.tables import summarize
+
+TEST_SPLITS = ("in_distribution", "novel_scenes", "novel_tasks")
+ABLATIONS = ("ddcg_no_cf", "ddcg_no_cq")
+
+
+def _rows(episodes_dir: str, split: str, limit: int | None) -> list[dict]:
+    df = read_parquet(Path(episodes_dir) / f"{split}.parquet", f"{split} episodes")
+    rows = df.to_dict("records")
+    return rows[:limit] if limit else rows
+
+
+def make_spec(params: Params, planner_dir: str, critic_dirs: dict[str, str], tau: float, beta: float) -> EvalSpec:
+    return EvalSpec(params.planner.backend.model_dump(), planner_dir, params.planner.num_candidates, dict(critic_dirs),
+                    params.evaluation.model_dump(), tau, beta)
+
+
+@flow(name="tune-tau-beta", log_prints=False, persist_result=False)
+def tune_flow(params: Params, episodes_dir: str, planner_dir: str, critic_dirs: dict[str, str], records_dir: str,
+              report_path: str, curve_path: str) -> dict:
+    """Choose tau (C_Q threshold), then beta (Eq. 3 temperature), by DDCG's SR on validation episodes."""
+    ev = params.evaluation
+    rows = {"validation": _rows(episodes_dir, "validation", ev.validation_episodes)}
+    curve = []
+
+    def sr_at(tau: float, beta: float) -> float:
+        spec = make_spec(params, planner_dir, critic_dirs, tau, beta)
+        paths = run_jobs([("ddcg", "validation")], rows, spec, Path(records_dir) / f"tau{tau:g}_beta{beta:g}",
+                         task_runner=ev.task_runner, workers=ev.workers)
+        s = summarize(read_records(paths[("ddcg", "validation")]))
+        curve.append({"tau": tau, "beta": beta, "sr": s["sr"], "exec_step": s["exec_step"], "mean_steps": s["mean_steps"]})
+        return s["sr"]
+
+    beta0 = ev.beta_grid[len(ev.beta_grid) // 2]
+    tau_sr = {t: sr_at(t, beta0) for t in ev.tau_grid}
+    best_tau = max(ev.tau_grid, key=lambda t: (tau_sr[t], -t))  # ties: the looser threshold
+    beta_sr = {beta0: tau_sr[best_tau]}
+    for b in ev.beta_grid:
+        if b != beta0:
+            beta_sr[b] = sr_at(best_tau, b)
+    best_beta = max(beta_sr, key=lambda b: (beta_sr[b], b))  # ties: stay closer to the planner
+    result = {"tau": best_tau, "beta": best_beta, "validation_sr": beta_sr[best_beta],
+              "validation_episodes": len(rows["validation"]), "curve": curve}
+    Path(curve_path).parent.mkdir(parents=True, exist_ok=True)
+    pd.DataFrame(curve).to_csv(curve_path, index=False)
+    write_json(result, report_path)
+    return result
+
+
+@flow(name="evaluate-methods", log_prints=False, persist_result=False)
+def evaluate_flow(params: Params, methods: list[str], splits: list[str], episodes_dir: str, planner_dir: str,
+                  critic_dirs: dict[str, str], tuning_path: str, records_dir: str) -> dict:
+    tuning = json.loads(Path(tuning_path).read_text())
+    ev = params.evaluation
+    rows = {s: _rows(episodes_dir, s, ev.episodes_per_split) for s in splits}
+    spec = make_spec(params, planner_dir, critic_dirs, tuning["tau"], tuning["beta"])
+    jobs = [(m, s) for m in methods for s in splits]
+    paths = run_jobs(jobs, rows, spec, records_dir, task_runner=ev.task_runner, workers=ev.workers)
+    return {f"{m}/{s}": str(p) for (m, s), p in paths.items()}

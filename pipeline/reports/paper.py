@@ -1,0 +1,23 @@
+"""The paper's published numbers (Tables 2 and 3), printed beside ours for comparison only."""
+
+SPLITS = ("in_distribution", "novel_scenes", "novel_tasks")
+SPLIT_NAMES = {"in_distribution": "In-Distribution", "novel_scenes": "Novel Scenes", "novel_tasks": "Novel Tasks"}
+
+# method -> split -> (Exec, SR); None where the paper prints "-"
+TABLE2 = {
+    "mldt": {"in_distribution": (38.0, 34.0), "novel_scenes": (32.0, 31.0), "novel_tasks": (34.0, 33.0)},
+    "lid": {"in_distribution": (None, 46.7), "novel_scenes": (None, 32.2), "novel_tasks": (None, 25.5)},
+    "progprompt": {"in_distribution": (87.3, 82.3), "novel_scenes": (38.7, 32.3), "novel_tasks": (49.7, 49.0)},
+    "tree_planner": {"in_distribution": (None, None), "novel_scenes": (89.3, 41.7), "novel_tasks": (90.3, 52.3)},
+    "inner_monologue": {"in_distribution": (79.7, 79.3), "novel_scenes": (54.3, 53.3), "novel_tasks": (47.3, 46.0)},
+    "dgap": {"in_distribution": (93.3, 88.0), "novel_scenes": (71.7, 62.7), "novel_tasks": (73.7, 72.2)},
+    "ddcg": {"in_distribution": (95.0, 94.1), "novel_scenes": (73.6, 75.6), "novel_tasks": (83.3, 81.8)},
+}
+TABLE3 = {
+    "ddcg": {"in_distribution": (95.0, 94.1), "novel_scenes": (75.6, 73.6), "novel_tasks": (83.3, 81.8)},
+    "ddcg_no_cf": {"in_distribution": (89.4, 82.3), "novel_scenes": (74.2, 70.1), "novel_tasks": (78.9, 75.0)},
+    "ddcg_no_cq": {"in_distribution": (93.1, 90.0), "novel_scenes": (70.5, 63.2), "novel_tasks": (82.5, 80.0)},
+}
+NAMES = {"mldt": "MLDT", "lid": "LID (LM policy alone)", "progprompt": "ProgPrompt", "tree_planner": "Tree-Planner",
+         "inner_monologue": "Inner Monologue", "dgap": "DGAP", "ddcg": "DDCG", "ddcg_no_cf": "w/o C_F", "ddcg_no_cq": "w/o C_Q"}
+PAPER_NAMES = {"lid": "LID-ADG", "dgap": "DGAP-GPT4", "ddcg": "DDCG-GPT4"}

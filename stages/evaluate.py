@@ -1,0 +1,26 @@
+"""DVC stages evaluate / ablations: `python stages/evaluate.py main|ablations` runs the methods on the
+test splits (and the planner alone on validation too). Outs: data/records/<main|ablations>/."""
+import sys
+
+from pipeline.orchestration import run_stage  # first: it sets Prefect's environment before Prefect is imported
+
+from pipeline.evaluation.flow import ABLATIONS, TEST_SPLITS, evaluate_flow  # noqa: E402
+
+CRITICS = {"feasibility": "models/cf", "quality": "models/cq", "dgap": "models/dgap"}
+
+
+def body(p, which: str):
+    methods = [m for m in p.evaluation.methods if (m in ABLATIONS) == (which == "ablations")]
+    out = evaluate_flow(p, methods, list(TEST_SPLITS), "data/episodes", "models/planner", CRITICS, "reports/tuning.json",
+                        f"data/records/{which}")
+    if which == "main" and "lid" in methods:  # the planner alone on validation too (issue: every split)
+        evaluate_flow(p, ["lid"], ["validation"], "data/episodes", "models/planner", CRITICS, "reports/tuning.json",
+                      f"data/records/{which}")
+    return {"jobs": len(out)}
+
+
+if __name__ == "__main__":
+    which = sys.argv[1] if len(sys.argv) == 2 else ""
+    if which not in ("main", "ablations"):
+        sys.exit("usage: evaluate.py main|ablations")
+    run_stage("evaluate" if which == "main" else "ablations", lambda p: body(p, which))

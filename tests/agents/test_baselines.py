@@ -1,0 +1,148 @@
+"""The Table 2 baselines: each reaches the goal with a perfect scripted planner, and each one's
+distinguishing mechanism (feedback, assertions, tree backtracking, decomposition) does what it says."""
+import pytest
+from agent_fakes import (EXPERT, MICROWAVE_ON, PLATE_IN_MICROWAVE, ScriptedPlanner, TableQuality, TruthFeasibility,
+                         make_episode, short)
+
+from pipeline.agents import METHODS, make_agent, rollout
+from pipeline.agents.baselines import InnerMonologueAgent, MLDTAgent, ProgPromptAgent, TreePlannerAgent, _subgoal_order
+from pipeline.config import EvaluationParams
+from pipeline.env import VirtualHomeEnv
+
+PUTIN = "[PUTIN] <plate> (2001) <microwave> (297)"
+AT_OPEN = tuple(short(a) for a in EXPERT[:3])
+
+
+@pytest.fixture
+def episode(apartment1):
+    return make_episode(apartment1)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_every_method_reaches_the_goal_with_a_perfect_planner(episode, method):
+    env = VirtualHomeEnv()
+    critics = {"feasibility": TruthFeasibility(env), "quality": TableQuality(default=9.0), "dgap": TableQuality(default=9.0)}
+    agent = make_agent(method, ScriptedPlanner(), critics, EvaluationParams(), tau=7.0, beta=1.0)
+    rec = rollout(episode, agent, max_steps=70, seed=0, env=env)
+    assert rec.method == method
+    assert rec.success and rec.stop_reason == "goal" and rec.n_sent == rec.n_executed == len(EXPERT)
+
+
+def test_inner_monologue_feeds_the_simulator_failure_back(episode):
+    def reconsider(ctx):
+        return [(EXPERT[3], 0.0)] if any(f.startswith("failed:") for f in ctx.feedback) else None
+
+    planner = ScriptedPlanner(table={AT_OPEN: [(PUTIN, 0.0)]}, on_feedback=reconsider)
+    rec = rollout(episode, InnerMonologueAgent(planner, exclude_failed=False), max_steps=70, seed=0)
+    assert rec.success and rec.n_sent == len(EXPERT) + 1 and rec.failures_by_error_type == {"afford": 1}
+    fb = rec.step_records[4].feedback
+    assert len(fb) == 1 and fb[0].startswith("failed: putin plate(2001) microwave(297): ") and "not open" in fb[0]
+    assert rec.step_records[5].feedback == []  # cleared once an action executed
+
+
+def test_inner_monologue_skips_a_failed_action_for_a_policy_that_cannot_read_feedback(episode):
+    planner = ScriptedPlanner(table={AT_OPEN: [(PUTIN, -0.1), (EXPERT[3], -1.0)]})  # ignores feedback
+    rec = rollout(episode, InnerMonologueAgent(planner, n_candidates=2), max_steps=70, seed=0)
+    assert rec.success and rec.n_sent == len(EXPERT) + 1
+    assert [p.verdict for p in rec.step_records[4].proposals] == ["repeat", "chosen"]
+    lid = rollout(episode, make_agent("lid", planner, {}, EvaluationParams()), max_steps=20, seed=0)
+    assert not lid.success and lid.stop_reason == "step_limit"  # the LM policy alone repeats its failure
+
+
+def test_dgap_rejects_with_one_undifferentiated_feedback(episode):
+    detour = "[WALK] <bathroom> (1)"
+    planner = ScriptedPlanner(table={(): [(detour, -0.1), (PUTIN, -0.2)]},
+                              on_feedback=lambda ctx: None if ctx.history else [(EXPERT[0], 0.0)])
+    dgap = TableQuality({short(detour): 4.0, short(PUTIN): 2.0}, default=9.0)
+    agent = make_agent("dgap", planner, {"dgap": dgap}, EvaluationParams(), dgap_threshold=6.0, n_candidates=2)
+    rec = rollout(episode, agent, max_steps=70, seed=0)
+    assert rec.step_records[0].feedback == ["low score (4.0 < 6): walk bathroom(1)", "low score (2.0 < 6): putin plate(2001) microwave(297)"]
+    assert rec.rejected_cq >= 2 and rec.rejected_cf == 0
+    assert rec.success  # the putin is scored 2.0 at the end too: the fallback sends the best rejected
+
+
+def test_dgap_picks_the_best_scored_candidate(episode):
+    a, b = "[WALK] <kitchen_counter> (230)", EXPERT[0]
+    planner = ScriptedPlanner(table={(): [(a, -0.1), (b, -3.0)]})
+    agent = make_agent("dgap", planner, {"dgap": TableQuality({short(a): 7.0, short(b): 9.0})}, EvaluationParams(),
+                       dgap_threshold=5.0, n_candidates=2)
+    rec = rollout(episode, agent, max_steps=1, seed=0)
+    assert rec.step_records[0].action == b
+
+
+def test_progprompt_runs_one_program_open_loop_and_its_assertions_recover(episode):
+    # the program forgets to walk to the plate and to open the microwave
+    program = [EXPERT[1], EXPERT[2], EXPERT[4]]
+    planner = ScriptedPlanner(program=program)
+    rec = rollout(episode, ProgPromptAgent(planner), max_steps=70, seed=0)
+    assert rec.success and rec.n_sent == rec.n_executed == 5 and rec.planner_calls == 1
+    reasons = [s.reason for s in rec.step_records]
+    assert "assert(close to plate(2001)) failed; recovery: walk plate(2001)" in reasons[0]
+    assert "assert(microwave(297) is opened) failed; recovery: open microwave(297)" in reasons[3]
+
+    bare = rollout(episode, ProgPromptAgent(ScriptedPlanner(program=program), assertions=False), max_steps=70, seed=0)
+    assert not bare.success and bare.stop_reason == "plan_end" and bare.n_sent == 3 and bare.any_failure
+
+
+def test_progprompt_assertion_recovery_does_not_loop(episode):
+    # grab a plate we cannot reach after a recovery that fails: each assertion fires once per line
+    program = ["[GRAB] <microwave> (297)"]
+    rec = rollout(episode, ProgPromptAgent(ScriptedPlanner(program=program)), max_steps=70, seed=0)
+    assert rec.stop_reason == "plan_end" and rec.n_sent == 2  # walk (recovery), then the line itself
+
+
+def test_tree_planner_tries_the_sibling_when_a_child_fails(episode):
+    bad = "[GRAB] <microwave> (297)"
+    planner = ScriptedPlanner(table={(): [(bad, -0.1), (EXPERT[0], -0.2)], (short(bad),): [("done", 0.0)]})
+    agent = TreePlannerAgent(planner, n_plans=6, n_candidates=2)
+    rec = rollout(episode, agent, max_steps=70, seed=1)
+    first, second = rec.step_records[0], rec.step_records[1]
+    assert first.action == bad and first.outcome == "failed" and not second.restored and second.action == EXPERT[0]
+    assert rec.success and rec.n_sent == len(EXPERT) + 1
+
+
+def test_tree_planner_backtracks_to_an_earlier_fork_by_restoring_the_snapshot(episode):
+    detour, bad = "[WALK] <kitchen_counter> (230)", "[GRAB] <microwave> (297)"
+    table = {(): [(detour, -0.1), (EXPERT[0], -1.0)], (short(detour),): [(bad, 0.0)], (short(detour), short(bad)): [("done", 0.0)]}
+    agent = TreePlannerAgent(ScriptedPlanner(table=table), n_plans=8, n_candidates=2)
+    rec = rollout(episode, agent, max_steps=70, seed=0)
+    assert [s.action for s in rec.step_records[:3]] == [detour, bad, EXPERT[0]]
+    assert rec.step_records[1].outcome == "failed" and rec.step_records[2].restored
+    assert "backtracked" in rec.step_records[2].reason
+    assert rec.success and rec.n_sent == len(EXPERT) + 2
+
+
+def test_tree_planner_without_restoring_re_samples_then_stops(episode):
+    detour, bad = "[WALK] <kitchen_counter> (230)", "[GRAB] <microwave> (297)"
+    table = {(): [(detour, 0.0)], (short(detour),): [(bad, 0.0)], (short(detour), short(bad)): [("done", 0.0)]}
+    agent = TreePlannerAgent(ScriptedPlanner(table=table), n_plans=2, n_candidates=1, restore_on_backtrack=False, max_replans=1)
+    rec = rollout(episode, agent, max_steps=70, seed=0)
+    assert rec.stop_reason == "tree_exhausted" and not any(s.restored for s in rec.step_records)
+
+
+def test_tree_planner_grounded_decider_asks_the_planner_at_a_fork(episode):
+    detour = "[WALK] <kitchen_counter> (230)"
+    planner = ScriptedPlanner(table={(): [(detour, -0.1), (EXPERT[0], -0.1)]})
+    agent = TreePlannerAgent(planner, n_plans=8, n_candidates=2, decider="planner")
+    rec = rollout(episode, agent, max_steps=70, seed=0)
+    assert rec.success and any(p.verdict == "decider" for p in rec.step_records[0].proposals)
+
+
+def test_mldt_gives_the_planner_one_sub_goal_at_a_time_in_task_order(apartment1):
+    # goal written switch-on first; MLDT places the plate first, then switches the microwave on
+    episode = make_episode(apartment1, predicates=(MICROWAVE_ON, PLATE_IN_MICROWAVE))
+    assert _subgoal_order(episode.goal) == [PLATE_IN_MICROWAVE, MICROWAVE_ON]
+    plans = {PLATE_IN_MICROWAVE.text(): EXPERT, MICROWAVE_ON.text(): ["[WALK] <microwave> (297)", "[SWITCHON] <microwave> (297)"]}
+    planner = ScriptedPlanner(plan=[], plans_by_goal=plans)
+    rec = rollout(episode, MLDTAgent(planner), max_steps=70, seed=0)
+    assert rec.success and rec.n_sent == rec.n_executed == 7
+    goals = [s.goal_text for s in rec.step_records]
+    assert goals == [PLATE_IN_MICROWAVE.text()] * 5 + [MICROWAVE_ON.text()] * 2
+    assert all(call[1] != episode.goal_text for call in planner.calls)  # never the whole goal
+
+
+def test_mldt_skips_a_sub_goal_the_planner_gives_up_on(apartment1):
+    episode = make_episode(apartment1, predicates=(PLATE_IN_MICROWAVE, MICROWAVE_ON))
+    plans = {PLATE_IN_MICROWAVE.text(): [], MICROWAVE_ON.text(): ["[WALK] <microwave> (297)", "[SWITCHON] <microwave> (297)"]}
+    rec = rollout(episode, MLDTAgent(ScriptedPlanner(plan=[], plans_by_goal=plans)), max_steps=70, seed=0)
+    assert not rec.success and rec.stop_reason == "planner_stop" and rec.goal_progress == [0, 1]

@@ -1,0 +1,194 @@
+"""DDCG (Algorithm 1, Eq. 3) and its ablations, with scripted planners and truth-telling critics."""
+import math
+
+import numpy as np
+import pytest
+from agent_fakes import EXPERT, ScriptedPlanner, TableQuality, TruthFeasibility, make_episode, short
+
+from pipeline.agents import make_agent, rollout
+from pipeline.agents.ddcg import DDCGAgent
+from pipeline.config import EvaluationParams
+from pipeline.env import VirtualHomeEnv
+
+PUTIN = "[PUTIN] <plate> (2001) <microwave> (297)"  # infeasible before the microwave is opened
+AT_OPEN = tuple(short(a) for a in EXPERT[:3])  # the history when the expert would open the microwave
+
+
+@pytest.fixture
+def episode(apartment1):
+    return make_episode(apartment1)
+
+
+def _agent(method, planner, env, params=None, quality=None, **kw):
+    critics = {"feasibility": TruthFeasibility(env), "quality": quality or TableQuality(default=8.0)}
+    return make_agent(method, planner, critics, params or EvaluationParams(), **{"tau": 5.0, "n_candidates": 1, **kw}), critics
+
+
+def _sent(rec):
+    return [s.action for s in rec.step_records if s.action is not None]
+
+
+def _injecting_planner():
+    """Proposes the premature putin at the open-microwave step; reconsiders once told it is infeasible."""
+    def reconsider(ctx):
+        if any(f.startswith("infeasible:") for f in ctx.feedback):
+            return [(EXPERT[3], 0.0)]
+        return None
+    return ScriptedPlanner(table={AT_OPEN: [(PUTIN, -0.1), (EXPERT[3], -1.0)]}, on_feedback=reconsider)
+
+
+def test_ddcg_never_sends_an_action_its_cf_rejects_and_the_feedback_reaches_the_planner(episode):
+    env, planner = VirtualHomeEnv(), _injecting_planner()
+    agent, critics = _agent("ddcg", planner, env)
+    rec = rollout(episode, agent, max_steps=70, seed=0, env=env)
+    assert rec.success and rec.n_sent == rec.n_executed == len(EXPERT) and not rec.any_failure
+    step = rec.step_records[3]
+    assert [p.verdict for p in step.proposals] == ["infeasible", "chosen"] and step.proposals[0].p_feasible == 0.0
+    assert step.feedback == ["infeasible: putin plate(2001) microwave(297)"]
+    assert ("propose", episode.goal_text, AT_OPEN, ("infeasible: putin plate(2001) microwave(297)",), 1) in planner.calls
+    for s in rec.step_records:  # at no step was the action sent one that C_F rejected at that state
+        assert s.action not in {p.action for p in s.proposals if p.verdict == "infeasible"}
+    assert rec.rejected_cf == 1 and rec.critic_calls > 0 and rec.critic_texts >= rec.critic_calls
+
+
+def test_without_cf_the_infeasible_proposal_is_sent(episode):
+    env, planner = VirtualHomeEnv(), _injecting_planner()
+    agent, _ = _agent("ddcg_no_cf", planner, env)
+    rec = rollout(episode, agent, max_steps=10, seed=0, env=env)
+    assert agent.method == "ddcg_no_cf"
+    step = rec.step_records[3]
+    assert step.action == PUTIN and step.outcome == "failed" and step.proposals[0].verdict == "chosen"
+    # nothing tells the planner why, so it proposes the same action at the same state until the limit
+    assert rec.stop_reason == "step_limit" and rec.failures_by_error_type == {"afford": 7}
+    assert all(p.p_feasible is None for s in rec.step_records for p in s.proposals)  # C_F never asked
+
+
+def test_low_quality_feedback_names_the_score_and_tau(episode):
+    env = VirtualHomeEnv()
+    detour = "[WALK] <bathroom> (1)"
+    planner = ScriptedPlanner(table={(): [(detour, 0.0)]}, on_feedback=lambda ctx: [(EXPERT[0], 0.0)])
+    agent, _ = _agent("ddcg", planner, env, quality=TableQuality({short(detour): 2.0}), tau=5.0)
+    rec = rollout(episode, agent, max_steps=70, seed=0, env=env)
+    assert rec.step_records[0].feedback == ["low quality (score 2.0 < 5): walk bathroom(1)"]
+    assert rec.step_records[0].proposals[0].verdict == "low_quality" and rec.rejected_cq == 1
+    assert rec.success and detour not in _sent(rec)
+
+
+def test_without_cq_quality_is_never_asked_and_low_quality_actions_pass(episode):
+    env = VirtualHomeEnv()
+    detour = "[WALK] <bathroom> (1)"
+    q = TableQuality({short(detour): 0.0})
+    planner = ScriptedPlanner(table={(): [(detour, 0.0)]})
+    agent, _ = _agent("ddcg_no_cq", planner, env, quality=q)
+    rec = rollout(episode, agent, max_steps=70, seed=0, env=env)
+    assert _sent(rec)[0] == detour and q.calls == 0 and rec.success
+
+
+def test_retries_are_bounded_then_best_rejected_sends_the_best_cf_passed_proposal(episode):
+    env = VirtualHomeEnv()
+    a, b = "[WALK] <bathroom> (1)", "[WALK] <kitchen_counter> (230)"  # both feasible, both under tau
+    planner = ScriptedPlanner(table={(): [(a, -0.1), (b, -0.2), (PUTIN, -0.05)]})
+    q = TableQuality({short(a): 3.0, short(b): 4.0, short(PUTIN): 9.9})
+    agent, _ = _agent("ddcg", planner, env, params=EvaluationParams(max_retries=2), quality=q, n_candidates=3, tau=5.0)
+    rec = rollout(episode, agent, max_steps=70, seed=0, env=env)
+    first = rec.step_records[0]
+    assert first.planner_calls == 3  # 1 + max_retries rounds
+    assert first.fallback == "best_rejected" and first.action == b  # highest C_Q among those C_F passed; PUTIN never
+    assert "highest C_Q" in first.reason
+    assert [p.verdict for p in first.proposals[:3]] == ["low_quality", "low_quality", "infeasible"]
+    assert all(p.verdict == "repeat" for p in first.proposals[3:])  # not scored again
+    assert rec.fallbacks >= 1
+
+
+def test_fallback_stop_ends_the_episode_when_retries_run_out(episode):
+    env = VirtualHomeEnv()
+    planner = ScriptedPlanner(table={(): [("[WALK] <bathroom> (1)", 0.0)]})
+    agent, _ = _agent("ddcg", planner, env, params=EvaluationParams(max_retries=3, fallback="stop"),
+                      quality=TableQuality(default=1.0))
+    rec = rollout(episode, agent, max_steps=70, seed=0, env=env)
+    assert rec.stop_reason == "retries_exhausted" and rec.n_sent == 0 and rec.steps == 0
+    assert rec.step_records[0].planner_calls == 4 and rec.step_records[0].fallback == "stop"
+
+
+def test_when_cf_rejects_everything_nothing_is_sent_and_the_episode_stops_after_patience(episode):
+    env = VirtualHomeEnv()
+    planner = ScriptedPlanner(table={(): [(PUTIN, 0.0)]})
+    agent, _ = _agent("ddcg", planner, env, params=EvaluationParams(max_retries=1))
+    rec = rollout(episode, agent, max_steps=70, seed=0, env=env)
+    assert rec.n_sent == 0 and rec.stop_reason == "no_feasible_action"
+    assert [s.outcome for s in rec.step_records] == ["idle", "stop"] and rec.steps == 1
+    assert all(s.fallback == "none_feasible" for s in rec.step_records)
+
+
+# -- Eq. 3 ------------------------------------------------------------------------------------
+A, B, C = "[WALK] <plate> (2001)", "[WALK] <microwave> (297)", "[GRAB] <microwave> (297)"
+# A is more probable, B scores higher; C is most probable and best scored but infeasible.
+EQ3_TABLE = {(): [(C, -0.01), (A, -0.1), (B, -2.0)]}
+EQ3_Q = {short(A): 7.5, short(B): 9.5, short(C): 10.0}
+
+
+@pytest.mark.parametrize("beta,expected", [(10.0, A), (0.5, B)])
+def test_eq3_picks_argmax_of_pi_times_exp_q_over_beta_within_the_safe_set(episode, beta, expected):
+    env = VirtualHomeEnv()
+    agent, _ = _agent("ddcg", ScriptedPlanner(table=EQ3_TABLE), env, quality=TableQuality(EQ3_Q), n_candidates=3, beta=beta, tau=5.0)
+    rec = rollout(episode, agent, max_steps=1, seed=0, env=env)
+    first = rec.step_records[0]
+    assert first.action == expected
+    verdicts = {p.action: p.verdict for p in first.proposals}
+    assert verdicts[C] == "infeasible"
+    w = {a: lp + EQ3_Q[short(a)] / beta for a, lp in [(A, -0.1), (B, -2.0)]}
+    assert max(w, key=w.get) == expected and verdicts[expected] == "chosen"
+
+
+def test_eq3_argmax_logprob_and_argmax_q_differ_in_the_example():
+    lp = {A: -0.1, B: -2.0}
+    assert max(lp, key=lp.get) == A and max([A, B], key=lambda a: EQ3_Q[short(a)]) == B
+
+
+def test_without_cq_the_most_probable_safe_candidate_is_taken(episode):
+    env = VirtualHomeEnv()
+    agent, _ = _agent("ddcg_no_cq", ScriptedPlanner(table=EQ3_TABLE), env, n_candidates=3)
+    rec = rollout(episode, agent, max_steps=1, seed=0, env=env)
+    assert rec.step_records[0].action == A
+
+
+def test_eq3_sampling_follows_the_reweighted_distribution():
+    """selection='sample' draws from pi*exp(q/beta) normalised over the accepted set."""
+    from pipeline.agents.ddcg import Entry
+    from pipeline.agents.base import ProposalRecord
+    from pipeline.planners.base import Candidate
+
+    agent = DDCGAgent(ScriptedPlanner(), object(), object(), beta=1.0, selection="sample")
+    agent.rng = np.random.default_rng(0)
+    entries = [Entry("a", Candidate("a", None), ProposalRecord(0, "a", None, 0.0), math.log(0.5), 0, quality=0.0),
+               Entry("b", Candidate("b", None), ProposalRecord(0, "b", None, 0.0), math.log(0.5), 1, quality=math.log(3.0))]
+    picks = [agent.select(entries).key for _ in range(4000)]
+    assert abs(picks.count("b") / len(picks) - 0.75) < 0.03  # 0.5*3 / (0.5*1 + 0.5*3)
+
+
+def test_widen_on_retry_asks_for_more_candidates_each_round(episode):
+    env = VirtualHomeEnv()
+    planner = ScriptedPlanner(table={(): [(PUTIN, 0.0)]})
+    agent, _ = _agent("ddcg", planner, env, params=EvaluationParams(max_retries=2), n_candidates=2, widen_on_retry=True)
+    rollout(episode, agent, max_steps=1, seed=0, env=env)
+    assert [c[4] for c in planner.calls] == [2, 4, 6]
+
+
+def test_duplicate_texts_of_one_action_pool_their_probability(episode):
+    env = VirtualHomeEnv()
+    # B written twice (script and prompt form): pi(B) = 2 * e^-1.2 > pi(A) = e^-1.0
+    table = {(): [(A, -1.0), (B, -1.2), ("walk('microwave(id:297)')", -1.2)]}
+    agent, _ = _agent("ddcg_no_cq", ScriptedPlanner(table=table), env, n_candidates=3)
+    rec = rollout(episode, agent, max_steps=1, seed=0, env=env)
+    assert rec.step_records[0].action == B
+    assert [p.verdict for p in rec.step_records[0].proposals] == ["not_chosen", "chosen", "duplicate"]
+
+
+def test_make_agent_requires_the_critics_a_method_uses():
+    with pytest.raises(ValueError, match="feasibility"):
+        make_agent("ddcg", ScriptedPlanner(), {"quality": TableQuality()}, EvaluationParams())
+    with pytest.raises(ValueError, match="quality"):
+        make_agent("ddcg_no_cf", ScriptedPlanner(), {}, EvaluationParams())
+    assert make_agent("ddcg_no_cq", ScriptedPlanner(), {"feasibility": object()}, EvaluationParams()).method == "ddcg_no_cq"
+    with pytest.raises(ValueError, match="unknown method"):
+        make_agent("gpt5", ScriptedPlanner(), {}, EvaluationParams())
