@@ -9,6 +9,7 @@ stages:
       - pipeline/tasks/splits.py
       - pipeline/tasks/flow.py
       - pipeline/tasks/episode.py
+      - pipeline/tasks/observable.py
       - pipeline/env
     params:
       - episodes

@@ -43,63 +43,63 @@ planner:
     request_logprobs: true
     device: auto
   local:
-    n_layer: 4
-    n_head: 4
-    n_embd: 128
-    max_length: 320
-    epochs: 6.0
+    n_layer: 2
+    n_head: 2
+    n_embd: 96
+    max_length: 256
+    epochs: 4.0
     batch_size: 16
-    learning_rate: 0.001
+    learning_rate: 0.002
     seed: 0
-    max_train_examples: 6000
+    max_train_examples: 4000
   num_candidates: 4
 synthesis:
   seed: 0
   negatives_per_state: 2
-  suboptimal_per_state: 3
-  beam_candidates: 4
-  max_train_states: 3000
-  max_eval_states: 300
+  suboptimal_per_state: 2
+  beam_candidates: 3
+  max_train_states: 1200
+  max_eval_states: 120
 critics:
   preset: cpu
   table1_backbone: roberta-base
   feasibility:
     backbone: minilm
     num_layers: 3
-    max_length: 256
+    max_length: 96
     learning_rate: 5.0e-05
     weight_decay: 0.01
     warmup_ratio: 0.1
-    batch_size: 32
-    epochs: 2.0
+    batch_size: 16
+    epochs: 1.0
     seed: 42
-    max_train_rows: 4000
+    max_train_rows: 1500
     max_val_rows: 800
     evals_per_epoch: 1
   quality:
     backbone: minilm
     num_layers: 3
-    max_length: 256
+    max_length: 96
     learning_rate: 5.0e-05
     weight_decay: 0.01
     warmup_ratio: 0.1
-    batch_size: 32
-    epochs: 2.0
+    batch_size: 16
+    epochs: 1.0
     seed: 42
-    max_train_rows: 4000
+    max_train_rows: 1500
     max_val_rows: 800
     evals_per_epoch: 1
   dgap:
     backbone: minilm
     num_layers: 3
-    max_length: 256
+    max_length: 96
     learning_rate: 5.0e-05
     weight_decay: 0.01
     warmup_ratio: 0.1
-    batch_size: 32
-    epochs: 2.0
+    batch_size: 16
+    epochs: 1.0
     seed: 42
-    max_train_rows: 4000
+    max_train_rows: 1500
     max_val_rows: 800
     evals_per_epoch: 1
   scoring:
@@ -109,24 +109,20 @@ critics:
     num_threads: null
 evaluation:
   seed: 0
-  max_steps: 70
-  max_retries: 5
+  max_steps: 40
+  max_retries: 3
   fallback: best_rejected
   selection: argmax
   tau_grid:
-  - 3.0
   - 5.0
   - 7.0
-  - 8.0
-  - 9.0
+  - 8.5
   beta_grid:
-  - 0.5
   - 1.0
-  - 2.0
   - 5.0
   feasibility_threshold: 0.5
-  episodes_per_split: null
-  validation_episodes: 40
+  episodes_per_split: 12
+  validation_episodes: 10
   task_runner: processes
   workers: 2
   methods:

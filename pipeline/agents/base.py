@@ -131,12 +131,15 @@ class EpisodeRecord:
 
     @staticmethod
     def from_dict(d: dict) -> "EpisodeRecord":
-        known = {f.name for f in fields(EpisodeRecord)}
-        d = {k: v for k, v in d.items() if k in known}
+        def known(cls, x: dict) -> dict:  # tolerate fields added by later versions
+            names = {f.name for f in fields(cls)}
+            return {k: v for k, v in x.items() if k in names}
+
+        d = known(EpisodeRecord, d)
         steps = []
         for s in d.get("step_records", []):
-            s = dict(s)
-            s["proposals"] = [ProposalRecord(**p) for p in s.get("proposals", [])]
+            s = known(StepRecord, s)
+            s["proposals"] = [ProposalRecord(**known(ProposalRecord, p)) for p in s.get("proposals", [])]
             steps.append(StepRecord(**s))
         d["step_records"] = steps
         return EpisodeRecord(**d)

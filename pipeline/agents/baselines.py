@@ -258,8 +258,8 @@ class TreePlannerAgent(AgentBase):
     Plan sampling: `n_plans` plans from the current observation, open loop, action by action:
     plan 0 takes the planner's top candidate at each step (the greedy plan), the others sample
     among the `n_candidates` proposals with probability softmax(logprob / temperature), using the
-    episode's seeded generator; a plan ends at the stop signal, an unparsable line or
-    `max_plan_len`. Planner calls are memoised by imagined history, so shared prefixes cost one call.
+    episode's seeded generator; a plan ends at the stop signal, an unparsable line, an action
+    repeating the one before it, or `max_plan_len`. Planner calls are memoised by imagined history, so shared prefixes cost one call.
     Tree: the plans merged into a prefix tree; each node counts the plans through it.
     Grounded deciding: from the current node, send the untried child with the most support (ties:
     the greedy plan's), or with `decider="planner"` the child the planner rates most probable at the
@@ -274,7 +274,7 @@ class TreePlannerAgent(AgentBase):
 
     method = "tree_planner"
 
-    def __init__(self, planner, *, n_plans: int = 4, n_candidates: int = 4, max_plan_len: int = 40, temperature: float = 1.0,
+    def __init__(self, planner, *, n_plans: int = 4, n_candidates: int = 4, max_plan_len: int = 30, temperature: float = 1.0,
                  decider: str = "support", max_replans: int = 1, restore_on_backtrack: bool = True, timeout_s: float | None = None):
         super().__init__(planner, timeout_s=timeout_s)
         if decider not in ("support", "planner"):
@@ -310,6 +310,8 @@ class TreePlannerAgent(AgentBase):
                     p = np.exp(lp - lp.max())
                     c = cands[int(self.rng.choice(len(cands), p=p / p.sum()))]
                 if is_stop(c) or c.action is None:
+                    break
+                if hist and short_action(c.action) == hist[-1]:  # a degenerate loop: the plan ends here
                     break
                 node = node.child(c)
                 if id(node) not in seen_here:

@@ -23,7 +23,8 @@ Choices the paper leaves open, stated:
     pi(a) = sum of their probabilities.
   - Unparsable candidates go to the critics as raw text (C_F is trained on syntax-breaking
     negatives, §3.3); if a critic lets one through, the simulator's parser rejects it.
-  - The top candidate being the planner's stop signal ends the episode (critics judge actions only).
+  - The planner's stop signal as the top candidate of a step's first round ends the episode
+    (critics judge actions only); in later rounds, after rejections, it is ignored.
   - Fallback when the rounds run out (`fallback`):
       'best_rejected': send the rejected proposal that C_F passed with the highest C_Q score
         (ties: higher pi_llm). A proposal C_F rejected is never sent (d = 0 in Eq. 1): if C_F
@@ -109,7 +110,7 @@ class GuidedAgent(AgentBase):
             cands = self.propose(ctx, self.n * (attempt + 1) if self.widen else self.n, rec)
             precs = [proposal_record(c, attempt) for c in cands]
             rec.proposals.extend(precs)
-            if is_stop(cands[0]):
+            if attempt == 0 and is_stop(cands[0]):  # after rejections a top "done" only means "nothing else"
                 precs[0].verdict = "stop"
                 for p in precs[1:]:
                     p.verdict = "unused"

@@ -64,7 +64,6 @@ class HFPlanner:
             raise PlannerError(f"hf planner: model directory {path} does not exist (planner.backend.model_path)")
         if not (path / "config.json").is_file():
             raise PlannerError(f"hf planner: {path} holds no config.json; expected a saved Hugging Face causal LM directory")
-        import torch
         from transformers import AutoModelForCausalLM, AutoTokenizer
 
         try:
@@ -77,7 +76,6 @@ class HFPlanner:
             raise PlannerError(f"hf planner: cannot load a causal LM from {path}: {type(e).__name__}: {e}") from None
         self.device = _pick_device(device)
         self.model.to(self.device).eval()
-        self._torch = torch
         self.model_path = path
         self.prompt = prompt
         self.temperature = float(temperature)
@@ -94,7 +92,8 @@ class HFPlanner:
         self.usage = PlannerUsage()
         tok = self.tokenizer
         self.eos_token_id = tok.eos_token_id if tok.eos_token_id is not None else self.model.config.eos_token_id
-        self.pad_token_id = tok.pad_token_id if tok.pad_token_id is not None else self.eos_token_id
+        eos = self.eos_token_id[0] if isinstance(self.eos_token_id, list) and self.eos_token_id else self.eos_token_id
+        self.pad_token_id = tok.pad_token_id if tok.pad_token_id is not None else eos
         cfg = self.model.config
         self.context_length = getattr(cfg, "max_position_embeddings", None) or getattr(cfg, "n_positions", None) or 2048
 
@@ -144,7 +143,8 @@ class HFPlanner:
         return [Reply(r["text"], float(r["logprob"])) for r in rec["replies"]]
 
     def _generate(self, text: str, n: int, max_new_tokens: int, known: dict[int, str] | None, call_seed: int) -> dict:
-        torch = self._torch
+        import torch
+
         started = time.perf_counter()
         ids = self.tokenizer(text, add_special_tokens=not self.use_chat_template, return_tensors="pt")["input_ids"]
         room = max(1, self.context_length - max_new_tokens)

@@ -171,7 +171,7 @@ class OpenAIChatPlanner:
 
     def _redact(self, text: str) -> str:
         key = self._key_value()
-        if key:
+        if key and len(key) >= 8:  # (a one-letter dummy key would garble every message)
             text = text.replace(key, "***")
         return _BEARER_RE.sub(lambda m: m.group(1) + "***", text)
 

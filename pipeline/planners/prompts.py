@@ -58,31 +58,32 @@ FORMAT_LINE = ("# Just provide the single action command in the format like grab
 STOP_TEXT = "done"  # a Candidate with this text and no action stops the episode (pipeline.agents.base.is_stop)
 _STOP_RE = re.compile(r"^(?:done|stop|finish(?:ed)?|task (?:is )?complete(?:d)?)\s*(?:\(\s*\))?$")
 
-# A fixed, hand-written example (prompt text, not data): ids are made up and match no apartment.
+# A fixed, hand-written example (prompt text, not data): ids are made up, above any apartment's
+# (at most 430) and the task objects added to it, so a model cannot copy a real one.
 _EXAMPLE_STATE = (
-    "rooms: kitchen(11), bedroom(73)\n"
-    "you are in: kitchen(11)\n"
+    "rooms: kitchen(911), bedroom(973)\n"
+    "you are in: kitchen(911)\n"
     "holding: nothing\n"
     "objects:\n"
-    "  kitchen_counter(204)\n"
-    "  plate(1001): on kitchen_counter(204)\n"
-    "  dishwasher(150): CLOSED, OFF\n"
-    "  microwave(297): CLOSED, OFF"
+    "  kitchen_counter(904)\n"
+    "  plate(9001): on kitchen_counter(904)\n"
+    "  dishwasher(950): CLOSED, OFF\n"
+    "  microwave(997): CLOSED, OFF"
 )
 _EXAMPLE_GOAL = "put 1 plate inside the dishwasher, turn on the microwave"
 _EXAMPLE_SUBTASKS = ("put plate inside the dishwasher", "turn on the microwave")
 _EXAMPLE_PLAN = (
     ("put plate inside the dishwasher", (
-        "walk('plate(id:1001)')",
-        "grab('plate(id:1001)')",
-        "walk('dishwasher(id:150)')",
-        "open('dishwasher(id:150)')",
-        "putin('plate(id:1001)', 'dishwasher(id:150)')",
-        "close('dishwasher(id:150)')",
+        "walk('plate(id:9001)')",
+        "grab('plate(id:9001)')",
+        "walk('dishwasher(id:950)')",
+        "open('dishwasher(id:950)')",
+        "putin('plate(id:9001)', 'dishwasher(id:950)')",
+        "close('dishwasher(id:950)')",
     )),
     ("turn on the microwave", (
-        "walk('microwave(id:297)')",
-        "switchon('microwave(id:297)')",
+        "walk('microwave(id:997)')",
+        "switchon('microwave(id:997)')",
     )),
 )
 _EXAMPLE_ACTIONS = tuple(a for _, acts in _EXAMPLE_PLAN for a in acts)
@@ -93,8 +94,8 @@ def few_shot_general() -> str:
     lines += ["#   " + ln for ln in _EXAMPLE_STATE.splitlines()]
     lines.append("# Example actions, one per step:")
     lines += [f"#   {a}" for a in _EXAMPLE_ACTIONS]
-    lines.append("# Example: after walk('plate(id:1001)') and grab('plate(id:1001)') the single next action is "
-                 "walk('dishwasher(id:150)').")
+    lines.append("# Example: after walk('plate(id:9001)') and grab('plate(id:9001)') the single next action is "
+                 "walk('dishwasher(id:950)').")
     return "\n".join(lines)
 
 
@@ -119,11 +120,11 @@ def few_shot_planner() -> str:
 
 
 def few_shot_program() -> str:
-    lines = ["objects = ['kitchen(id:11)', 'bedroom(id:73)', 'kitchen_counter(id:204)', 'plate(id:1001)', "
-             "'dishwasher(id:150)', 'microwave(id:297)']", "", f"def {function_name(_EXAMPLE_GOAL)}():"]
-    asserts = {"grab('plate(id:1001)')": "# assert: close to plate(id:1001), else walk('plate(id:1001)')",
-               "open('dishwasher(id:150)')": "# assert: dishwasher(id:150) is CLOSED, else skip open",
-               "switchon('microwave(id:297)')": "# assert: close to microwave(id:297), else walk('microwave(id:297)')"}
+    lines = ["objects = ['kitchen(id:911)', 'bedroom(id:973)', 'kitchen_counter(id:904)', 'plate(id:9001)', "
+             "'dishwasher(id:950)', 'microwave(id:997)']", "", f"def {function_name(_EXAMPLE_GOAL)}():"]
+    asserts = {"grab('plate(id:9001)')": "# assert: close to plate(id:9001), else walk('plate(id:9001)')",
+               "open('dishwasher(id:950)')": "# assert: dishwasher(id:950) is CLOSED, else skip open",
+               "switchon('microwave(id:997)')": "# assert: close to microwave(id:997), else walk('microwave(id:997)')"}
     for i, (sub, acts) in enumerate(_EXAMPLE_PLAN, 1):
         lines.append(f"    # {i}: {sub}")
         for a in acts:

@@ -165,17 +165,20 @@ class _Expert:
 def expert_plan(episode: Episode, env: VirtualHomeEnv | None = None) -> list[str]:
     """A short plan (script lines) that reaches the episode's goal; raises ExpertError otherwise.
 
-    Carrying two objects per trip is usually shorter; carrying one (and opening the target on
-    arrival with the free hand) sometimes is: both are simulated and the shorter plan is kept."""
-    best = None
-    for trip_size in (2, 1):
+    Carrying two objects per trip is usually shorter; carrying one (and opening a closed target on
+    arrival with the free hand) sometimes is: then both are simulated and the shorter plan is kept."""
+    env, _ = episode.make_env(env)
+    # the only case where one object per trip can win: two or more objects go into a closed container
+    closed_inside = [p for p in episode.goal.predicates if p.kind == "INSIDE" and p.count - p.progress(env.state) > 1
+                     and State.CLOSED in env.node(p.target_id).states]
+    best = _Expert(episode, env, 2).run()
+    if closed_inside:
         env, _ = episode.make_env(env)
-        plan = _Expert(episode, env, trip_size).run()
-        if best is None or len(plan) < len(best):
+        plan = _Expert(episode, env, 1).run()
+        if len(plan) < len(best):
             best = plan
-        if not any(p.obj is not None and p.count > 1 for p in episode.goal.predicates):
-            break  # no trip holds two objects: both sizes give the same plan
-    return best
+    from pipeline.tasks.observable import make_observable  # walks into rooms before naming their objects
+    return make_observable(episode, best, env)
 
 
 def verify_plan(episode: Episode, plan: list[str] | None = None, env: VirtualHomeEnv | None = None) -> None:

@@ -39,8 +39,7 @@ def _stats(values: list[int | float]) -> dict:
         return {"n": 0}
     a = np.asarray(values, dtype=float)
     return {"n": int(a.size), "mean": round(float(a.mean()), 3), "std": round(float(a.std()), 3), "min": float(a.min()),
-            "p10": float(np.percentile(a, 10)), "p50": float(np.percentile(a, 50)), "p90": float(np.percentile(a, 90)),
-            "max": float(a.max())}
+            **{f"p{q}": round(float(np.percentile(a, q)), 3) for q in (10, 25, 50, 75, 90)}, "max": float(a.max())}
 
 
 def generate_all_splits(params: EpisodesParams, builder: SplitBuilder, generate=generate_split) -> dict[str, list[Episode]]:

@@ -44,7 +44,10 @@ _SPLIT_CODE = {name: i for i, name in enumerate(SPLITS)}
 # How often each predicate kind is drawn (renormalised over the kinds an apartment supports).
 _KIND_WEIGHTS = {"REL": 0.7, "CLOSED": 0.15, "SWITCHED_ON": 0.15}
 P_OPEN = 0.5  # a container that matters starts open with this probability
-P_ON = 0.3  # a closed appliance that matters (and is no SWITCHED_ON target) starts on
+P_ON = 0.3  # a closed appliance that matters (and is no SWITCHED_ON target) starts on ...
+# ... if it is one that runs for a while: the simulator refuses OPEN on a running appliance, and a
+# freezer one must switch off to open would be silly
+RUNS_FOR_A_WHILE = frozenset({"microwave", "oven", "stove", "dishwasher", "coffe_maker", "toaster"})
 
 _OPEN_CLOSED_ON_OFF = {"OPEN", "CLOSED", "ON", "OFF"}
 
@@ -250,7 +253,7 @@ def _pick(rng: np.random.Generator, items: Sequence):
 @dataclass(frozen=True)
 class GoalPolicy:
     """Which goals a split may draw. `signatures`: instantiate one of these (in-distribution);
-    otherwise draw `n_predicates` predicates from `pairs_ok` (and state predicates), with at least
+    otherwise draw min..max predicates, relations from `pair_ok` pairs (the first always a relation), with at least
     one from `required_pairs` when given (novel tasks)."""
 
     min_predicates: int = 1
@@ -408,7 +411,8 @@ def make_patch(apt: Apartment, rng: np.random.Generator, goal: Goal, placement: 
             states.add("OPEN" if is_open else "CLOSED")
         if "HAS_SWITCH" in props:
             # an open appliance is off (an open microwave that runs is silly, and the simulator refuses OPEN when on)
-            on = i not in must_off and not is_open and bool(rng.random() < P_ON)
+            on = (i not in must_off and not is_open and node["class_name"] in RUNS_FOR_A_WHILE
+                  and bool(rng.random() < P_ON))
             states.add("ON" if on else "OFF")
             if i in must_off:
                 states.discard("PLUGGED_OUT")

@@ -41,6 +41,7 @@ from pipeline.tasks.generator import (
     episode_rng,
     generate_episode,
     load_apartment,
+    parse_signature_element,
     placements_of,
 )
 
@@ -198,9 +199,18 @@ class SplitBuilder:
             self.signatures_in[a.name] = same or anywhere
         self.seen_placement = PlacementPolicy(lambda key: key in self.train_placements)
 
-    def _seen_goals(self, apt: Apartment) -> GoalPolicy:
+    def _seen_goals(self, apt: Apartment, held_out_placement: bool = False) -> GoalPolicy:
+        """Goals with train's signatures (those of this apartment's train episodes when it has any).
+        With `held_out_placement`: only signatures with an object class that has a held-out placement
+        here, so a goal object can start at a held-out destination."""
         sigs = self.signatures_in.get(apt.name, ())
-        if not sigs:
+        if held_out_placement:
+            def fits(sig):
+                objs = {obj for k in sig for kind, obj, _ in [parse_signature_element(k)] if obj}
+                return any(pl.key(o) in self.held.placements for o in objs for pl in apt.placements.get(o, ()))
+            sigs = tuple(sig for sig in sigs if fits(sig)) or tuple(
+                sig for sig in (e.goal.signature() for e in self.train) if all(apt.instances(k) for k in sig) and fits(sig))
+        if not sigs:  # nothing in train fits: a fresh goal from the training distribution
             return self.base_goals
         return GoalPolicy(self.params.min_predicates, self.params.max_predicates, self.params.max_count,
                           signatures=sigs)
@@ -245,7 +255,8 @@ class SplitBuilder:
             return Draw(apt, self._seen_goals(apt), PlacementPolicy())
         apts = [a for a in self.train_apts if any(pl.key(obj) in self.held.placements for obj, pls in a.placements.items() for pl in pls)]
         apt = _round_robin(apts, i - n_apartment)
-        return Draw(apt, self._seen_goals(apt), PlacementPolicy(lambda key: key not in self.held.placements, self.held.placements))
+        return Draw(apt, self._seen_goals(apt, held_out_placement=True),
+                    PlacementPolicy(lambda key: key not in self.held.placements, self.held.placements))
 
 
 # -- checking built splits ---------------------------------------------------------------------

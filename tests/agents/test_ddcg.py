@@ -192,3 +192,18 @@ def test_make_agent_requires_the_critics_a_method_uses():
     assert make_agent("ddcg_no_cq", ScriptedPlanner(), {"feasibility": object()}, EvaluationParams()).method == "ddcg_no_cq"
     with pytest.raises(ValueError, match="unknown method"):
         make_agent("gpt5", ScriptedPlanner(), {}, EvaluationParams())
+
+
+def test_a_stop_signal_ends_the_episode_only_in_the_first_round(episode):
+    env = VirtualHomeEnv()
+    detour = "[WALK] <bathroom> (1)"
+    # round 1: a low-quality detour; round 2 (after feedback): "done" on top, then the expert action
+    planner = ScriptedPlanner(table={(): [(detour, 0.0)]},
+                              on_feedback=lambda ctx: [("done", -0.1), (EXPERT[0], -0.5)] if not ctx.history else None)
+    agent, _ = _agent("ddcg", planner, env, quality=TableQuality({short(detour): 1.0}), n_candidates=2)
+    rec = rollout(episode, agent, max_steps=70, seed=0, env=env)
+    assert rec.step_records[0].action == EXPERT[0] and rec.success
+    assert [p.verdict for p in rec.step_records[0].proposals] == ["low_quality", "unused", "chosen"]
+    stop_first = ScriptedPlanner(plan=[])  # "done" straight away
+    agent, _ = _agent("ddcg", stop_first, env)
+    assert rollout(episode, agent, max_steps=70, seed=0, env=env).stop_reason == "planner_stop"

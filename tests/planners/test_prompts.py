@@ -82,8 +82,8 @@ def test_few_shot_example_is_valid_and_optional():
     for line in P._EXAMPLE_ACTIONS:
         assert isinstance(parse_action(line), Action)
     with_ex, without = P.general_prompt(make_ctx()).text(), P.general_prompt(make_ctx(), few_shot=False).text()
-    assert "plate(id:1001)" in with_ex and "plate(id:1001)" not in without
-    assert "plate(id:1001)" not in P.program_prompt(make_ctx(), 5, few_shot=False).text()
+    assert "plate(id:9001)" in with_ex and "plate(id:9001)" not in without
+    assert "plate(id:9001)" not in P.program_prompt(make_ctx(), 5, few_shot=False).text()
 
 
 def test_observed_subgoals_from_the_view():
