@@ -116,6 +116,7 @@ stages:
       - models/planner
       - models/cf
       - models/cq
+      - models/dgap
     params:
       - planner.backend
       - planner.num_candidates

@@ -121,6 +121,8 @@ evaluation:
   - 1.0
   - 5.0
   feasibility_threshold: 0.5
+  planner_timeout_s: 120.0
+  tree_planner_plans: 2
   episodes_per_split: 12
   validation_episodes: 10
   task_runner: processes

@@ -159,6 +159,8 @@ class EvaluationParams(Section):
     tau_grid: list[float] = Field(default_factory=lambda: [3.0, 5.0, 7.0, 8.0, 9.0])
     beta_grid: list[float] = Field(default_factory=lambda: [0.5, 1.0, 2.0, 5.0])
     feasibility_threshold: float = Field(0.5, gt=0, lt=1)
+    planner_timeout_s: float | None = Field(120.0, gt=0)  # one planner call; above the backend's own retries
+    tree_planner_plans: int = Field(2, ge=1)  # plans Tree-Planner samples and merges (the cost grows with it)
     episodes_per_split: int | None = None  # None: every episode of each test split
     validation_episodes: int = Field(40, ge=1)
     task_runner: Literal["processes", "threads", "sequential", "dask"] = "processes"

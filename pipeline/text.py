@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from pipeline.env.actions import Action
 from pipeline.env.observation import Observation
 
-RENDERING_VERSION = "ddcg-text-v1"
+RENDERING_VERSION = "ddcg-text-v2"
 HISTORY_SHOWN = 4  # recent executed actions kept in the text
 
 
@@ -34,7 +34,8 @@ def _relevant(obs: Observation, goal_classes: set[str], action: Action | None) -
 def render_state(goal_text: str, obs: Observation, history: Sequence[str], goal_classes: set[str] | None = None,
                  action: Action | None = None) -> str:
     names = obs.known()
-    parts = [f"goal: {goal_text}", f"room: {obs.room[0]}({obs.room[1]})",
+    parts = [f"goal: {goal_text}", "rooms: " + " ".join(f"{n}({i})" for n, i in obs.rooms),
+             f"room: {obs.room[0]}({obs.room[1]})",
              "holding: " + (" ".join(f"{n}({i})" for n, i in obs.holding) or "nothing")]
     objs = []
     for o in _relevant(obs, goal_classes or set(), action):

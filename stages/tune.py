@@ -3,7 +3,7 @@ from pipeline.orchestration import run_stage  # first: it sets Prefect's environ
 
 from pipeline.evaluation.flow import tune_flow  # noqa: E402
 
-CRITICS = {"feasibility": "models/cf", "quality": "models/cq"}
+CRITICS = {"feasibility": "models/cf", "quality": "models/cq", "dgap": "models/dgap"}
 
 if __name__ == "__main__":
     run_stage("tune", lambda p: tune_flow(p, "data/episodes", "models/planner", CRITICS, "data/records/tuning",

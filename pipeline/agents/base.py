@@ -26,7 +26,7 @@ from pipeline.env.actions import Action
 from pipeline.env.environment import StepResult
 from pipeline.env.observation import Observation
 from pipeline.env.parser import ActionParseError, parse_action
-from pipeline.planners.base import Candidate, Planner, PlannerContext
+from pipeline.planners.base import Candidate, Planner, PlannerContext, PlannerError
 from pipeline.text import render_critic_input, short_action
 
 # A candidate whose text is one of these (and that did not parse as an action) means "the task is
@@ -275,7 +275,7 @@ class AgentBase:
         t0 = time.perf_counter()
         try:
             reply = call_with_timeout(fn, self.timeout_s)
-        except PlannerFailure:
+        except (PlannerFailure, PlannerError):  # PlannerError: a misconfigured backend stops the run, loudly
             raise
         except Exception as e:  # a backend that raises costs the step, never the run
             raise PlannerFailure("exception", f"{what} raised {type(e).__name__}: {str(e)[:200]}") from None

@@ -19,6 +19,7 @@ from pipeline.agents.base import Agent, Decision, EpisodeRecord, PlannerFailure,
 from pipeline.env.actions import Action
 from pipeline.env.environment import StepResult, VirtualHomeEnv
 from pipeline.env.parser import ActionParseError, parse_action
+from pipeline.planners.base import PlannerError
 from pipeline.text import short_action
 
 
@@ -74,6 +75,8 @@ def rollout(episode, agent: Agent, max_steps: int, seed: int, *, env: VirtualHom
             decision = None
             srec.outcome, srec.reason = "planner_error", str(e)
             rec.planner_errors += 1
+        except PlannerError:  # unreachable endpoint, unknown model, replay-only miss: not a lost step
+            raise
         except Exception as e:  # a bug in an agent or critic: record it, lose the step, keep going
             decision = None
             srec.outcome, srec.reason = "agent_error", f"{type(e).__name__}: {str(e)[:300]}"

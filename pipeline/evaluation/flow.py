@@ -22,9 +22,10 @@ def _rows(episodes_dir: str, split: str, limit: int | None) -> list[dict]:
     return rows[:limit] if limit else rows
 
 
-def make_spec(params: Params, planner_dir: str, critic_dirs: dict[str, str], tau: float, beta: float) -> EvalSpec:
+def make_spec(params: Params, planner_dir: str, critic_dirs: dict[str, str], tau: float, beta: float,
+              dgap_threshold: float | None = None) -> EvalSpec:
     return EvalSpec(params.planner.backend.model_dump(), planner_dir, params.planner.num_candidates, dict(critic_dirs),
-                    params.evaluation.model_dump(), tau, beta)
+                    params.evaluation.model_dump(), tau, beta, dgap_threshold)
 
 
 @flow(name="tune-tau-beta", log_prints=False, persist_result=False)
@@ -35,12 +36,13 @@ def tune_flow(params: Params, episodes_dir: str, planner_dir: str, critic_dirs: 
     rows = {"validation": _rows(episodes_dir, "validation", ev.validation_episodes)}
     curve = []
 
-    def sr_at(tau: float, beta: float) -> float:
-        spec = make_spec(params, planner_dir, critic_dirs, tau, beta)
-        paths = run_jobs([("ddcg", "validation")], rows, spec, Path(records_dir) / f"tau{tau:g}_beta{beta:g}",
+    def sr_at(tau: float, beta: float, method: str = "ddcg") -> float:
+        spec = make_spec(params, planner_dir, critic_dirs, tau, beta, dgap_threshold=tau)
+        paths = run_jobs([(method, "validation")], rows, spec, Path(records_dir) / f"tau{tau:g}_beta{beta:g}",
                          task_runner=ev.task_runner, workers=ev.workers)
-        s = summarize(read_records(paths[("ddcg", "validation")]))
-        curve.append({"tau": tau, "beta": beta, "sr": s["sr"], "exec_step": s["exec_step"], "mean_steps": s["mean_steps"]})
+        s = summarize(read_records(paths[(method, "validation")]))
+        curve.append({"method": method, "tau": tau, "beta": beta, "sr": s["sr"], "exec_step": s["exec_step"],
+                      "mean_steps": s["mean_steps"]})
         return s["sr"]
 
     beta0 = ev.beta_grid[len(ev.beta_grid) // 2]
@@ -51,7 +53,11 @@ def tune_flow(params: Params, episodes_dir: str, planner_dir: str, critic_dirs: 
         if b != beta0:
             beta_sr[b] = sr_at(best_tau, b)
     best_beta = max(beta_sr, key=lambda b: (beta_sr[b], b))  # ties: stay closer to the planner
+    # DGAP's single-score threshold gets the same search, so the baseline is tuned as fairly as DDCG
+    dgap_sr = {t: sr_at(t, best_beta, "dgap") for t in ev.tau_grid}
+    best_dgap = max(ev.tau_grid, key=lambda t: (dgap_sr[t], -t))
     result = {"tau": best_tau, "beta": best_beta, "validation_sr": beta_sr[best_beta],
+              "dgap_threshold": best_dgap, "dgap_validation_sr": dgap_sr[best_dgap],
               "validation_episodes": len(rows["validation"]), "curve": curve}
     Path(curve_path).parent.mkdir(parents=True, exist_ok=True)
     pd.DataFrame(curve).to_csv(curve_path, index=False)
@@ -65,7 +71,7 @@ def evaluate_flow(params: Params, methods: list[str], splits: list[str], episode
     tuning = json.loads(Path(tuning_path).read_text())
     ev = params.evaluation
     rows = {s: _rows(episodes_dir, s, ev.episodes_per_split) for s in splits}
-    spec = make_spec(params, planner_dir, critic_dirs, tuning["tau"], tuning["beta"])
+    spec = make_spec(params, planner_dir, critic_dirs, tuning["tau"], tuning["beta"], tuning.get("dgap_threshold"))
     jobs = [(m, s) for m in methods for s in splits]
     paths = run_jobs(jobs, rows, spec, records_dir, task_runner=ev.task_runner, workers=ev.workers)
     return {f"{m}/{s}": str(p) for (m, s), p in paths.items()}

@@ -32,6 +32,7 @@ class EvalSpec:
     evaluation: dict = field(default_factory=dict)  # EvaluationParams dump
     tau: float = 8.0
     beta: float = 1.0
+    dgap_threshold: float | None = None  # None: tau
     torch_threads: int = 1
 
 
@@ -68,7 +69,9 @@ def run_episodes(spec: EvalSpec, method: str, rows: list[dict]) -> list[dict]:
 
     planner, critics = components(spec)
     ev = EvaluationParams(**spec.evaluation)
-    agent = make_agent(method, planner, critics, ev, tau=spec.tau, beta=spec.beta, n_candidates=spec.num_candidates)
+    kwargs = {"n_plans": ev.tree_planner_plans} if method == "tree_planner" else {}
+    agent = make_agent(method, planner, critics, ev, tau=spec.tau, beta=spec.beta, dgap_threshold=spec.dgap_threshold,
+                       n_candidates=spec.num_candidates, **kwargs)
     out = []
     for row in rows:
         ep = Episode.from_row(row)

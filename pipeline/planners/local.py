@@ -18,7 +18,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import torch
-from tokenizers import Tokenizer, models, pre_tokenizers, trainers
+from tokenizers import Tokenizer, models, pre_tokenizers
 from transformers import GPT2Config, GPT2LMHeadModel, PreTrainedTokenizerFast
 
 from pipeline.env.actions import Action
@@ -36,11 +36,18 @@ class CheckpointError(RuntimeError):
     pass
 
 
+MAX_ID_TOKEN = 4000  # every node id below this is one token, seen in training or not
+
+
 def build_tokenizer(texts: list[str]) -> PreTrainedTokenizerFast:
-    """Word-level vocabulary over names and verbs; digits one per token so any id can be written."""
-    tok = Tokenizer(models.WordLevel(unk_token="[UNK]"))
-    tok.pre_tokenizer = pre_tokenizers.Sequence([pre_tokenizers.Whitespace(), pre_tokenizers.Digits(individual_digits=True)])
-    tok.train_from_iterator(texts, trainers.WordLevelTrainer(special_tokens=SPECIALS, min_frequency=1))
+    """Word-level vocabulary: the names and verbs of the training texts, and every id 0..MAX_ID_TOKEN-1
+    as one token, so that writing an id is copying one token from the prompt (ids of held-out
+    apartments included) instead of spelling it digit by digit."""
+    pre = pre_tokenizers.Whitespace()
+    words = dict.fromkeys(w for t in texts for w, _ in pre.pre_tokenize_str(t) if not w.isdigit())
+    vocab = {w: i for i, w in enumerate([*SPECIALS, *(str(n) for n in range(MAX_ID_TOKEN)), *words])}
+    tok = Tokenizer(models.WordLevel(vocab=vocab, unk_token="[UNK]"))
+    tok.pre_tokenizer = pre
     return PreTrainedTokenizerFast(tokenizer_object=tok, pad_token="[PAD]", unk_token="[UNK]", bos_token="[BOS]", eos_token="[EOS]")
 
 
@@ -195,6 +202,28 @@ class LocalPlanner:
             seen.add(key)
             out.append(Candidate(text, action, logprob if math.isfinite(logprob) else -1e9, err))
         return out[:n]
+
+    def propose_batch(self, ctxs: list[PlannerContext]) -> list[Candidate]:
+        """Greedy top-1 proposals for many contexts in one left-padded generate call (throughput)."""
+        limit = self.model.config.n_positions - self.max_new_tokens
+        enc = [self.tokenizer(prompt_text(c), add_special_tokens=False)["input_ids"][-limit:] for c in ctxs]
+        width = max(len(e) for e in enc)
+        pad = self.tokenizer.pad_token_id
+        ids = torch.tensor([[pad] * (width - len(e)) + e for e in enc])
+        mask = torch.tensor([[0] * (width - len(e)) + [1] * len(e) for e in enc])
+        start = time.perf_counter()
+        with torch.no_grad():
+            out = self.model.generate(ids, attention_mask=mask, max_new_tokens=self.max_new_tokens, do_sample=False,
+                                      eos_token_id=self.tokenizer.eos_token_id, pad_token_id=pad)
+        self.usage.add(0, 0, time.perf_counter() - start)
+        result = []
+        for ctx, seq in zip(ctxs, out[:, width:]):
+            text = detokenize(self.tokenizer.convert_ids_to_tokens(seq.tolist()))
+            try:
+                result.append(Candidate(text, parse_action(text, ctx.observation.known())))
+            except ActionParseError as e:
+                result.append(Candidate(text, None, 0.0, "stop" if text == DONE_TEXT else str(e)))
+        return result
 
     def propose_plan(self, ctx: PlannerContext, max_steps: int) -> list[Candidate]:
         """Open-loop program: greedy next actions, each assumed to execute (the observation is not updated)."""

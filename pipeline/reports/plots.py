@@ -14,10 +14,13 @@ from pipeline.reports.paper import NAMES, SPLIT_NAMES, SPLITS  # noqa: E402
 
 def plot_sr_vs_tau(curve: pd.DataFrame, path: str | Path) -> None:
     fig, ax = plt.subplots(figsize=(5, 3.4))
-    for beta, g in curve.groupby("beta"):
+    if "method" not in curve:
+        curve = curve.assign(method="ddcg")
+    for (method, beta), g in curve.groupby(["method", "beta"]):
         g = g.sort_values("tau")
-        ax.plot(g["tau"], g["sr"], marker="o", label=f"beta={beta:g}")
-    ax.set_xlabel("tau (C_Q threshold)")
+        label = f"DDCG, beta={beta:g}" if method == "ddcg" else f"{method.upper()} (threshold)"
+        ax.plot(g["tau"], g["sr"], marker="o", ls="-" if method == "ddcg" else "--", label=label)
+    ax.set_xlabel("tau (C_Q threshold; DGAP: its score threshold)")
     ax.set_ylabel("SR on validation (%)")
     ax.set_title("DDCG: success rate against tau")
     ax.grid(alpha=0.3)

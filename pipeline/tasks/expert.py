@@ -12,12 +12,15 @@ Strategy (greedy, privileged: it reads the full state):
      microwave works, an OPEN on a running one does not, hence last).
 Every action is sent to the simulator; a WALK is added only when the next action is not
 feasible from where the character stands (the simulator's closeness is loose: standing at a
-counter is close to what stands on it and beside it). Any action that fails raises
-`ExpertError` naming the episode. `verify_plan` replays a plan from the initial state.
+counter is close to what stands on it and beside it). Then `make_observable` inserts a walk
+into a room before any action that names an id the agent cannot see yet (LID's partial view).
+Any action that fails raises `ExpertError` naming the episode. `verify_plan` replays a plan
+from the initial state.
 
 `shortest_plan_length` runs A* over a restricted action set (walk / grab / open / close /
-switchon / switchoff / putin / putback on the goal-relevant ids) with a node budget, for the
-metrics' gap between the expert and the shortest plan on small episodes.
+switchon / switchoff / putin / putback on the goal-relevant ids and the rooms, naming only ids
+in the observation) with a node budget, for the metrics' gap between the expert and the
+shortest plan on small episodes.
 """
 from __future__ import annotations
 
@@ -28,6 +31,8 @@ from virtualhome_eval.simulation.evolving_graph.environment import EnvironmentSt
 
 from pipeline.env.actions import Action
 from pipeline.env.environment import VirtualHomeEnv
+from pipeline.env.observation import HIDDEN_CATEGORIES
+from pipeline.env.parser import parse_action
 from pipeline.tasks.episode import Episode
 
 
@@ -178,19 +183,51 @@ def expert_plan(episode: Episode, env: VirtualHomeEnv | None = None) -> list[str
         if len(plan) < len(best):
             best = plan
     from pipeline.tasks.observable import make_observable  # walks into rooms before naming their objects
-    return make_observable(episode, best, env)
+    try:
+        return make_observable(episode, best, env)
+    except RuntimeError as e:  # it names the episode; one error type for every expert failure
+        raise ExpertError(str(e)) from None
 
 
-def verify_plan(episode: Episode, plan: list[str] | None = None, env: VirtualHomeEnv | None = None) -> None:
+def unseen_ids(state: EnvironmentState, char_id: int, ids, rooms: set[int] | None = None) -> list[int]:
+    """The ids among `ids` that are not in the agent's observation now (the rule of
+    pipeline.env.observation, for a few ids at a time: rooms, held objects, and non-hidden objects
+    INSIDE the agent's room that no closed container holds)."""
+    if rooms is None:
+        rooms = {n.id for n in state.get_nodes_by_attr("category", "Rooms")}
+    room = min(set(state.get_node_ids_from(char_id, Relation.INSIDE)) & rooms)
+    held = _held(state, char_id)
+    out = []
+    for i in ids:
+        if i in rooms or i in held:
+            continue
+        node = state.get_node(i)
+        inside = state.get_node_ids_from(i, Relation.INSIDE)
+        if (node is None or node.category in HIDDEN_CATEGORIES or room not in inside
+                or any(c not in rooms and State.CLOSED in state.get_node(c).states for c in inside)):
+            out.append(i)
+    return out
+
+
+def verify_plan(episode: Episode, plan: list[str] | None = None, env: VirtualHomeEnv | None = None,
+                observable: bool = True) -> None:
     """Replay `plan` (default: the episode's expert plan) from the initial state: every action must
-    execute and the goal must hold at the end, else ExpertError naming the episode."""
+    execute (and, with `observable`, name only ids in the observation at that step) and the goal
+    must hold at the end, else ExpertError naming the episode."""
     plan = episode.expert_plan if plan is None else plan
-    env, _ = episode.make_env(env)
+    env, obs = episode.make_env(env)
+    rooms = {i for _, i in obs.rooms}
     if episode.goal.holds(env.state):
         raise ExpertError(f"episode {episode.episode_id}: the goal already holds at the start")
     if not plan:
         raise ExpertError(f"episode {episode.episode_id}: empty expert plan")
     for k, line in enumerate(plan):
+        if observable:
+            action = parse_action(line)
+            unseen = unseen_ids(env.state, env.char_id, action.ids, rooms)
+            if unseen:
+                raise ExpertError(f"episode {episode.episode_id}: expert step {k} {line!r} names ids the agent "
+                                  f"cannot see there: {unseen}")
         result = env.step(line)
         if not result.executed:
             raise ExpertError(f"episode {episode.episode_id}: expert step {k} {line!r} did not execute "
@@ -244,10 +281,17 @@ def _heuristic(episode: Episode, state: EnvironmentState, held: set[int]) -> int
 
 def shortest_plan_length(episode: Episode, budget: int = 3000, env: VirtualHomeEnv | None = None) -> int | None:
     """Length of a shortest plan over the restricted action set, or None when the budget
-    (number of expanded states) runs out first."""
+    (number of expanded states) runs out first.
+
+    Like the expert's plans (see pipeline.tasks.observable), an action may name only ids in the
+    agent's observation: rooms, what it holds, and the objects in its room outside closed
+    containers; so walks to rooms are part of the action set."""
     env, _ = episode.make_env(env)
     start, char_id = env.state, env.char_id
     objs, places, relevant = _relevant_ids(episode, start)
+    rooms = sorted(n.id for n in start.get_nodes() if n.category == "Rooms")
+    room_set = set(rooms)
+    relevant = [i for i in relevant if start.get_node(i).category not in HIDDEN_CATEGORIES]
     inside_targets = sorted({p.target_id for p in episode.goal.predicates if p.kind == "INSIDE"})
     on_targets = sorted({p.target_id for p in episode.goal.predicates if p.kind == "ON"})
     openable = [c for c in places if "CAN_OPEN" in {p.name for p in start.get_node(c).properties}]
@@ -255,38 +299,31 @@ def shortest_plan_length(episode: Episode, budget: int = 3000, env: VirtualHomeE
     to_close = sorted({p.target_id for p in episode.goal.predicates if p.kind == "CLOSED"})
     to_switch_on = sorted({p.target_id for p in episode.goal.predicates if p.kind == "SWITCHED_ON"})
 
-    def actions(state: EnvironmentState, held: set[int], after_walk: bool):
-        # Pruning that keeps optimality: a WALK's result depends only on its target, so two in a
-        # row never help; CLOSE and SWITCHON only ever help a goal predicate; SWITCHOFF only an OPEN.
-        if not after_walk:
-            for i in relevant:
-                if i not in held:
-                    yield _act(state, "WALK", i)
-        for o in objs:
-            if o not in held:
-                yield _act(state, "GRAB", o)
-        for c in openable:
-            yield _act(state, "OPEN", c)
-        for c in to_close:
-            yield _act(state, "CLOSE", c)
-        for c in to_switch_on:
-            yield _act(state, "SWITCHON", c)
-        for c in switchable:
-            if c in openable:
-                yield _act(state, "SWITCHOFF", c)
+    def actions(state: EnvironmentState, held: set[int], last_walk: str | None):
+        # Pruning that keeps optimality: a WALK's result depends only on its target, so after a walk
+        # to an object another walk never helps (a walk to its room does the same), and after a walk
+        # to a room only walks to objects may; CLOSE and SWITCHON only ever help a goal predicate,
+        # SWITCHOFF only an OPEN.
+        if last_walk is None:
+            yield from (_act(state, "WALK", r) for r in rooms)
+        if last_walk != "object":
+            yield from (_act(state, "WALK", i) for i in relevant if i not in held)
+        yield from (_act(state, "GRAB", o) for o in objs if o not in held)
+        yield from (_act(state, "OPEN", c) for c in openable)
+        yield from (_act(state, "CLOSE", c) for c in to_close)
+        yield from (_act(state, "SWITCHON", c) for c in to_switch_on)
+        yield from (_act(state, "SWITCHOFF", c) for c in switchable if c in openable)
         for o in sorted(held):
-            for t in inside_targets:
-                yield _act(state, "PUTIN", o, t)
-            for t in on_targets:
-                yield _act(state, "PUTBACK", o, t)
+            yield from (_act(state, "PUTIN", o, t) for t in inside_targets)
+            yield from (_act(state, "PUTBACK", o, t) for t in on_targets)
 
     counter = itertools.count()
     g_best = {_state_key(start, char_id, objs, places): 0}
     # entries: (f, -g: deeper first among equal f, tie-break, g, state, last action was a walk)
-    frontier = [(_heuristic(episode, start, set()), 0, next(counter), 0, start, False)]
+    frontier = [(_heuristic(episode, start, set()), 0, next(counter), 0, start, None)]
     expanded = 0
     while frontier:
-        _, _, _, g, state, after_walk = heapq.heappop(frontier)
+        _, _, _, g, state, last_walk = heapq.heappop(frontier)
         if episode.goal.holds(state):
             return g
         if g > g_best.get(_state_key(state, char_id, objs, places), g):
@@ -295,7 +332,9 @@ def shortest_plan_length(episode: Episode, budget: int = 3000, env: VirtualHomeE
         if expanded > budget:
             return None
         held = _held(state, char_id)
-        for action in actions(state, held, after_walk):
+        for action in actions(state, held, last_walk):
+            if unseen_ids(state, char_id, action.ids, room_set):
+                continue
             env.restore(state)
             result, nxt = env.simulate(action)
             if not result.executed:
@@ -304,5 +343,6 @@ def shortest_plan_length(episode: Episode, budget: int = 3000, env: VirtualHomeE
             if g + 1 < g_best.get(key, 1 << 30):
                 g_best[key] = g + 1
                 f = g + 1 + _heuristic(episode, nxt, _held(nxt, char_id))
-                heapq.heappush(frontier, (f, -(g + 1), next(counter), g + 1, nxt, action.verb == "WALK"))
+                walk = None if action.verb != "WALK" else ("room" if action.ids[0] in room_set else "object")
+                heapq.heappush(frontier, (f, -(g + 1), next(counter), g + 1, nxt, walk))
     return None

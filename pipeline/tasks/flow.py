@@ -53,7 +53,7 @@ def generate_all_splits(params: EpisodesParams, builder: SplitBuilder, generate=
 
     out["train"] = run("train", params.n_train, builder.train_draw)
     builder.set_train(out["train"])
-    out["validation"] = run("validation", params.n_validation, builder.train_draw)
+    out["validation"] = run("validation", params.n_validation, builder.validation_draw)
     out["in_distribution"] = run("in_distribution", params.n_in_distribution, builder.in_distribution_draw)
     out["novel_scenes"] = run("novel_scenes", params.n_novel_scenes, builder.novel_scenes_draw)
     out["novel_tasks"] = run("novel_tasks", params.n_novel_tasks, builder.novel_tasks_draw)

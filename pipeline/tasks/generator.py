@@ -114,6 +114,8 @@ class Apartment:
     closable: tuple[int, ...]  # CAN_OPEN inside targets (CLOSED goals)
     switchable: tuple[int, ...]  # HAS_SWITCH appliances (SWITCHED_ON goals)
     pairs: dict[str, tuple[str, str, str]] = field(default_factory=dict)  # pair key -> (kind, obj, target class)
+    # node -> the non-room things it is INSIDE (its containers), for the visibility fix in make_patch
+    containers_of: dict[int, tuple[int, ...]] = field(default_factory=dict)
 
     def cls(self, node_id: int) -> str:
         return self.nodes[node_id]["class_name"]
@@ -216,8 +218,9 @@ def _load_apartment_cached(path: str, mtime: float) -> Apartment:
             f"(insides {', '.join(INSIDE_TARGETS)}; surfaces {', '.join(ON_TARGETS)}; appliances with HAS_SWITCH)")
     if not rooms:
         raise EpisodeGenerationError(f"{path}: no rooms")
+    containers_of = {i: tuple(sorted(c - rooms)) for i, c in inside.items() if c - rooms}
     return Apartment(apartment_name(path), portable_path(path), nodes, tuple(sorted(rooms)), room_of, char_id, char_edges,
-                     max(nodes), placements, inside_targets, on_targets, closable, switchable, pairs)
+                     max(nodes), placements, inside_targets, on_targets, closable, switchable, pairs, containers_of)
 
 
 def load_apartment(path: str | Path) -> Apartment:
@@ -363,7 +366,10 @@ def make_patch(apt: Apartment, rng: np.random.Generator, goal: Goal, placement: 
         if p.obj is not None:
             avoid[p.obj].add(p.target_id)
             needed += [p.obj] * p.count
-    classes_here = sorted(apt.placements)
+    # distractors: any task class this split may place somewhere here
+    classes_here = [c for c in sorted(apt.placements) if any(placement.ok(pl.key(c)) for pl in apt.placements[c])]
+    if distractors and not classes_here:
+        return None
     extra = [_pick(rng, classes_here) for _ in range(distractors)]
     objects = needed + extra
 
@@ -419,6 +425,15 @@ def make_patch(apt: Apartment, rng: np.random.Generator, goal: Goal, placement: 
                 if "HAS_PLUG" in props:
                     states.add("PLUGGED_IN")
         patch.set_states[i] = sorted(states)
+
+    # Counters carry a CLOSED state in these graphs though nothing opens them; the observation hides
+    # whatever is INSIDE a closed thing, so a sink inside a counter would never be seen (nor named by
+    # a policy). Drop that state from the unopenable things this episode touches and their containers.
+    touched = {p.target_id for p in goal.predicates} | {pl.dest_id for pl in chosen}
+    for i in sorted(touched | {c for t in touched for c in apt.containers_of.get(t, ())}):
+        node = apt.nodes[i]
+        if i not in patch.set_states and "CLOSED" in node.get("states", []) and "CAN_OPEN" not in node.get("properties", []):
+            patch.set_states[i] = sorted(set(node["states"]) - {"CLOSED"})
 
     # The character starts in a random room, close to nothing.
     room = int(_pick(rng, apt.rooms))

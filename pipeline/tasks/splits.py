@@ -185,10 +185,15 @@ class SplitBuilder:
     def train_draw(self, i: int) -> Draw:
         return Draw(_round_robin(self.train_apts, i), self.base_goals, self.base_placement)
 
+    def validation_draw(self, i: int) -> Draw:
+        return Draw(_round_robin(self.seen_apts, i), self.base_goals, self.base_placement)
+
     # the rest depend on what train holds
     def set_train(self, train: list[Episode]) -> None:
         self.train = train
         by_name = {a.name: a for a in self.apartments}
+        # apartments train actually visits (all train apartments unless n_train is tiny)
+        self.seen_apts = [a for a in self.train_apts if any(e.apartment == a.name for e in train)]
         self.train_signatures = {e.goal.signature() for e in train}
         self.train_placements = set().union(*(placements_of(e, by_name[e.apartment]) for e in train)) if train else set()
         self.signatures_in: dict[str, tuple[tuple[str, ...], ...]] = {}
@@ -216,7 +221,7 @@ class SplitBuilder:
                           signatures=sigs)
 
     def in_distribution_draw(self, i: int) -> Draw:
-        apts = [a for a in self.train_apts if self.signatures_in.get(a.name)]
+        apts = [a for a in self.seen_apts if self.signatures_in.get(a.name)]
         if not apts:
             raise EpisodeGenerationError("in_distribution: no train signature can be instantiated in any train apartment")
         apt = _round_robin(apts, i)
@@ -237,11 +242,11 @@ class SplitBuilder:
         not_seen = (lambda sig: sig not in self.train_signatures)
         if mode == "longer":
             goals = GoalPolicy(p.max_predicates + 1, 4, p.max_count, lambda k: k not in self.held.pairs, signature_ok=not_seen)
-            apts = self.train_apts
+            apts = self.seen_apts
         else:
             goals = GoalPolicy(p.min_predicates, p.max_predicates, p.max_count, required_pairs=self.held.pairs,
                                signature_ok=not_seen)
-            apts = [a for a in self.train_apts if any(k in self.held.pairs for k in a.pairs)]
+            apts = [a for a in self.seen_apts if any(k in self.held.pairs for k in a.pairs)] or self.seen_apts
         return Draw(_round_robin(apts, i), goals, self.seen_placement)
 
     def novel_scenes_draw(self, i: int) -> Draw:
@@ -253,7 +258,10 @@ class SplitBuilder:
         if i < n_apartment:
             apt = _round_robin(self.held_apts, i)
             return Draw(apt, self._seen_goals(apt), PlacementPolicy())
-        apts = [a for a in self.train_apts if any(pl.key(obj) in self.held.placements for obj, pls in a.placements.items() for pl in pls)]
+        apts = [a for a in self.seen_apts if any(pl.key(obj) in self.held.placements for obj, pls in a.placements.items() for pl in pls)]
+        if not apts:
+            raise EpisodeGenerationError("novel_scenes: no train apartment has a held-out destination "
+                                         "(raise episodes.held_out_destination_fraction)")
         apt = _round_robin(apts, i - n_apartment)
         return Draw(apt, self._seen_goals(apt, held_out_placement=True),
                     PlacementPolicy(lambda key: key not in self.held.placements, self.held.placements))

@@ -3,7 +3,7 @@ import json
 from dataclasses import asdict
 
 import pytest
-from agent_fakes import EXPERT, FlakyPlanner, ScriptedPlanner, TableQuality, TruthFeasibility, make_episode, short
+from agent_fakes import EXPERT, FlakyPlanner, ScriptedPlanner, TableQuality, TruthFeasibility, make_episode
 
 from pipeline.agents import EpisodeRecord, make_agent, rollout
 from pipeline.agents.baselines import LIDAgent
@@ -106,3 +106,21 @@ def test_two_rollouts_with_the_same_seed_give_identical_records(apartment1, meth
     assert a.comparable() == b.comparable()
     assert a.wall_seconds > 0 and "wall_seconds" not in a.comparable()
     assert json.dumps(a.comparable(), sort_keys=True) == json.dumps(b.comparable(), sort_keys=True)
+
+
+def test_misconfigured_backend_stops_the_run(apartment1):
+    """PlannerError (unreachable endpoint, unknown model, replay-only miss) is not a lost step."""
+    import pytest
+
+    from pipeline.agents.registry import make_agent
+    from pipeline.agents.rollout import rollout
+    from pipeline.config import EvaluationParams
+    from pipeline.planners.base import PlannerError
+    from tests.agents.agent_fakes import ScriptedPlanner, make_episode
+
+    class Unreachable(ScriptedPlanner):
+        def propose(self, ctx, n=1):
+            raise PlannerError("http://127.0.0.1:9/v1: connection refused")
+
+    with pytest.raises(PlannerError, match="connection refused"):
+        rollout(make_episode(apartment1), make_agent("lid", Unreachable(), {}, EvaluationParams()), 10, 0)

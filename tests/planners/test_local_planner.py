@@ -5,8 +5,8 @@ import pytest
 
 from pipeline.config import LocalPlannerParams
 from pipeline.planners.base import PlannerContext
-from pipeline.planners.local import CheckpointError, LocalPlanner, demonstrations, detokenize, train_local_planner
-from pipeline.text import RenderingMismatch
+from pipeline.planners.local import CheckpointError, LocalPlanner, build_tokenizer, demonstrations, detokenize, train_local_planner
+from pipeline.text import RENDERING_VERSION, RenderingMismatch
 from tests.fixtures import kitchen_episode
 
 
@@ -28,7 +28,13 @@ def test_demonstrations_cover_every_step_and_done():
 
 
 def test_detokenize_joins_ids():
-    assert detokenize(["putin", "plate", "(", "5", "0", "0", "1", ")", "sink", "(", "2", "3", "1", ")", "[EOS]"]) == "putin plate(5001) sink(231)"
+    assert detokenize(["putin", "plate", "(", "5001", ")", "sink", "(", "231", ")", "[EOS]"]) == "putin plate(5001) sink(231)"
+
+
+def test_every_id_is_one_token():
+    tok = build_tokenizer(["walk plate(12)"])
+    ids = tok("grab plate(3999)", add_special_tokens=False)["input_ids"]
+    assert tok.convert_ids_to_tokens(ids) == ["[UNK]", "plate", "(", "3999", ")"]
 
 
 def test_trained_policy_imitates_and_returns_ranked_candidates(trained):
@@ -70,7 +76,7 @@ def test_checkpoint_errors(trained, tmp_path):
         LocalPlanner(tmp_path)
     broken = tmp_path / "broken"
     broken.mkdir()
-    (broken / "planner_meta.json").write_text(json.dumps({"rendering": "ddcg-text-v1"}))
+    (broken / "planner_meta.json").write_text(json.dumps({"rendering": RENDERING_VERSION}))
     (broken / "model.safetensors").write_bytes(b"garbage")
     with pytest.raises(CheckpointError, match="broken"):
         LocalPlanner(broken)

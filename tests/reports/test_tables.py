@@ -1,0 +1,38 @@
+"""Tables come from records: SR and both Exec definitions checked against hand-computed values."""
+import pandas as pd
+
+from pipeline.reports.plots import plot_sr_by_method, plot_sr_vs_tau
+from pipeline.reports.tables import failures_table, summarize, summary_frame, write_tables
+
+
+def rec(eid, success, sent, executed, failures=None):
+    return {"episode_id": eid, "success": success, "n_sent": sent, "n_executed": executed, "any_failure": executed < sent,
+            "steps": sent, "planner_calls": sent + 1, "tokens_in": 0, "tokens_out": 0, "critic_calls": 2,
+            "failures_by_error_type": failures or {}, "wall_seconds": 0.5}
+
+
+RECORDS = {("ddcg", "in_distribution"): [rec("a", True, 4, 4), rec("b", False, 6, 3, {"missing": 2, "afford": 1})],
+           ("lid", "in_distribution"): [rec("a", False, 10, 5, {"missing": 5})]}
+
+
+def test_summarize_hand_computed():
+    s = summarize(RECORDS[("ddcg", "in_distribution")])
+    assert s["sr"] == 50.0
+    assert s["exec_step"] == 100.0 * 7 / 10  # executed / sent, pooled over episodes
+    assert s["exec_episode"] == 50.0  # one of two episodes had no failed action
+    assert s["planner_calls"] == 6.0
+    assert s["failures_by_error_type"] == {"afford": 1, "missing": 2}
+
+
+def test_tables_and_plots_written(tmp_path):
+    summary = summary_frame(RECORDS)
+    paths = write_tables(summary, "Ours: test provenance.", tmp_path)
+    t2 = paths["table2.md"].read_text()
+    assert "Ours: test provenance." in t2 and "re-creation" in t2
+    assert "| DDCG (paper: DDCG-GPT4) | 70.0 | 50.0 | 95.0 | 94.1 |" in t2
+    csv = pd.read_csv(paths["table2.csv"])
+    assert csv.loc[csv.method == "lid", "in_distribution_sr"].item() == 0.0
+    assert failures_table(RECORDS).loc["lid", "missing"] == 5
+    plot_sr_by_method(summary, tmp_path / "a.png")
+    plot_sr_vs_tau(pd.DataFrame({"tau": [5, 7], "beta": [1, 1], "sr": [10, 20]}), tmp_path / "b.png")
+    assert (tmp_path / "a.png").stat().st_size > 1000 and (tmp_path / "b.png").stat().st_size > 1000
