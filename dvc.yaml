@@ -9,7 +9,6 @@ stages:
       - pipeline/tasks/splits.py
       - pipeline/tasks/flow.py
       - pipeline/tasks/episode.py
-      - pipeline/tasks/observable.py
       - pipeline/env
     params:
       - episodes

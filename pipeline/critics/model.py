@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import shutil
 import time
 from pathlib import Path
@@ -25,6 +26,10 @@ import pandas as pd
 from pipeline.config import CriticTrainParams
 from pipeline.io import atomic_path
 from pipeline.text import RENDERING_VERSION
+
+# Spinning OpenMP threads on a busy 2-core machine slowed training ~10x (measured); passive waits cost
+# nothing when cores are free. Only effective if torch is not imported yet (pipeline.orchestration sets it too).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 CRITIC_KINDS = ("feasibility", "quality", "dgap")
 META_FILE = "critic_meta.json"

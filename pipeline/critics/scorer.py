@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.critics.model import CRITIC_KINDS, META_FILE, encode
+from pipeline.critics.model import CRITIC_KINDS, META_FILE, encode  # (also sets OMP_WAIT_POLICY=PASSIVE)
 from pipeline.text import check_rendering
 
 WEIGHT_FILES = ("model.safetensors", "pytorch_model.bin")

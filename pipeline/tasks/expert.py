@@ -12,8 +12,9 @@ Strategy (greedy, privileged: it reads the full state):
      microwave works, an OPEN on a running one does not, hence last).
 Every action is sent to the simulator; a WALK is added only when the next action is not
 feasible from where the character stands (the simulator's closeness is loose: standing at a
-counter is close to what stands on it and beside it). Then `make_observable` inserts a walk
-into a room before any action that names an id the agent cannot see yet (LID's partial view).
+counter is close to what stands on it and beside it). Before any action that names an id the
+agent cannot see yet (LID's partial view), it walks into the room that holds it, the rule of
+the visibility rule (walk into a room before naming its objects) applied while planning (`verify_plan` checks it on the built data).
 Any action that fails raises `ExpertError` naming the episode. `verify_plan` replays a plan
 from the initial state.
 
@@ -74,6 +75,7 @@ class _Expert:
         self.env = env
         self.trip_size = trip_size
         self.plan: list[str] = []
+        self.rooms = {n.id for n in env.state.get_nodes_by_attr("category", "Rooms")}
 
     @property
     def state(self) -> EnvironmentState:
@@ -83,7 +85,22 @@ class _Expert:
         raise ExpertError(f"episode {self.episode.episode_id} ({self.episode.apartment}, goal: {self.episode.goal_text}): "
                           f"expert failed: {why}; plan so far: {self.plan}")
 
+    def see(self, action: Action) -> None:
+        """Before naming an id the agent cannot see, walk into the room that holds it (and, unless the
+        action is itself a walk, up to it again), applied while
+        planning, so the trip-size choice compares the final plans and no second replay is needed."""
+        for i in action.ids:
+            if not unseen_ids(self.state, self.env.char_id, [i], self.rooms):
+                continue
+            here = min(set(self.state.get_node_ids_from(self.env.char_id, Relation.INSIDE)) & self.rooms)
+            holders = sorted(set(self.state.get_node_ids_from(i, Relation.INSIDE)) & self.rooms)
+            if holders and holders[0] != here:
+                self.do(_act(self.state, "WALK", holders[0]))
+                if action.verb != "WALK":
+                    self.do(_act(self.state, "WALK", i))
+
     def do(self, action: Action) -> None:
+        self.see(action)
         result = self.env.step(action)
         if not result.executed:
             self.fail(f"{result.action} did not execute ({result.error_type}: {result.message})")
@@ -91,6 +108,7 @@ class _Expert:
 
     def near_then(self, action: Action, walk_to: int) -> None:
         """Do `action`, walking to `walk_to` first if it cannot run from here."""
+        self.see(action)
         result, nxt = self.env.simulate(action)
         if result.executed:
             self.env.restore(nxt)
@@ -182,11 +200,7 @@ def expert_plan(episode: Episode, env: VirtualHomeEnv | None = None) -> list[str
         plan = _Expert(episode, env, 1).run()
         if len(plan) < len(best):
             best = plan
-    from pipeline.tasks.observable import make_observable  # walks into rooms before naming their objects
-    try:
-        return make_observable(episode, best, env)
-    except RuntimeError as e:  # it names the episode; one error type for every expert failure
-        raise ExpertError(str(e)) from None
+    return best
 
 
 def unseen_ids(state: EnvironmentState, char_id: int, ids, rooms: set[int] | None = None) -> list[int]:

@@ -68,7 +68,7 @@ def tiny_params(backbone: Path, **overrides):
     from pipeline.config import CriticTrainParams
 
     base = dict(backbone=str(backbone), num_layers=None, max_length=96, learning_rate=3e-3, weight_decay=0.0,
-                warmup_ratio=0.1, batch_size=16, epochs=4.0, seed=0, max_train_rows=None, max_val_rows=None,
+                warmup_ratio=0.1, batch_size=16, epochs=3.0, seed=0, max_train_rows=None, max_val_rows=None,
                 evals_per_epoch=1)
     return CriticTrainParams(**{**base, **overrides})
 
@@ -81,13 +81,20 @@ def trained_critics(tmp_path_factory) -> dict:
     if not _TRAINED:
         from pipeline.critics.model import train_dgap_critic, train_feasibility_critic, train_quality_critic
 
+        import torch
+
         root = tmp_path_factory.mktemp("critics")
         backbone = tiny_backbone(root / "tiny_bert")
-        train, val, test = synthetic_frame(90, 0, "train"), synthetic_frame(20, 1, "validation"), synthetic_frame(30, 2, "novel_scenes")
+        train, val, test = synthetic_frame(70, 0, "train"), synthetic_frame(20, 1, "validation"), synthetic_frame(30, 2, "novel_scenes")
         params = tiny_params(backbone)
-        metas = {"feasibility": train_feasibility_critic(train, val, params, root / "cf"),
-                 "quality": train_quality_critic(train, val, params, root / "cq"),
-                 "dgap": train_dgap_critic(train, val, params, root / "dgap")}
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)  # a 64-wide model gains nothing from a second thread, and a busy machine punishes it
+        try:
+            metas = {"feasibility": train_feasibility_critic(train, val, params, root / "cf"),
+                     "quality": train_quality_critic(train, val, params, root / "cq"),
+                     "dgap": train_dgap_critic(train, val, params, root / "dgap")}
+        finally:
+            torch.set_num_threads(threads)
         _TRAINED.update(root=root, backbone=backbone, train=train, val=val, test=test, params=params, metas=metas,
                         cf=root / "cf", cq=root / "cq", dgap=root / "dgap")
     return _TRAINED

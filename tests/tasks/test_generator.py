@@ -84,6 +84,10 @@ def test_goal_semantics_at_the_start(episodes):
                 assert "OPEN" in states
             if p.kind == "SWITCHED_ON":
                 assert "OFF" in states and "PLUGGED_OUT" not in states
+            # the target can be seen from its room: no closed thing holds it (counters hold sinks)
+            holders = env.state.get_node_ids_from(p.target_id, Relation.INSIDE)
+            assert not any(env.node(c).category != "Rooms" and "CLOSED" in {s.name for s in env.node(c).states}
+                           for c in holders), p.key()
             if p.obj is not None:  # enough objects of the class exist in the episode
                 assert sum(1 for n in ep.patch.add_nodes if n["class_name"] == p.obj) >= p.count
         # a running appliance is never open

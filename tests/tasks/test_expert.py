@@ -90,3 +90,6 @@ def test_verify_plan_rejects_a_broken_plan_naming_the_episode(apartment1):
         verify_plan(ep, [line for line in plan if not line.startswith("[WALK]")])  # grabbing from afar fails
     with pytest.raises(ExpertError, match="hand_0001"):
         verify_plan(ep, plan[:-1])  # stops before the goal holds
+    # the plate (bedroom table 107 is the target; the character starts in the bathroom) must be seen first
+    with pytest.raises(ExpertError, match="cannot see"):
+        verify_plan(ep, [line for line in plan if "<dining_room>" not in line and "<bedroom>" not in line])
