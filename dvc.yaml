@@ -60,6 +60,8 @@ stages:
       - data/critic_data
     params:
       - critics.feasibility
+      - critics.preset
+      - critics.table1_backbone
     outs:
       - models/cf
     metrics:
@@ -71,6 +73,8 @@ stages:
     deps: *critic_deps
     params:
       - critics.quality
+      - critics.preset
+      - critics.table1_backbone
     outs:
       - models/cq
     metrics:
@@ -82,6 +86,8 @@ stages:
     deps: *critic_deps
     params:
       - critics.dgap
+      - critics.preset
+      - critics.table1_backbone
     outs:
       - models/dgap
     metrics:
@@ -119,6 +125,7 @@ stages:
     params:
       - planner.backend
       - planner.num_candidates
+      - critics.scoring
       - evaluation
     outs:
       - data/records/tuning
@@ -145,6 +152,7 @@ stages:
     params:
       - planner.backend
       - planner.num_candidates
+      - critics.scoring
       - evaluation
     outs:
       - data/records/main:
@@ -156,6 +164,7 @@ stages:
     params:
       - planner.backend
       - planner.num_candidates
+      - critics.scoring
       - evaluation
     outs:
       - data/records/ablations:

@@ -43,15 +43,15 @@ planner:
     request_logprobs: true
     device: auto
   local:
-    n_layer: 2
-    n_head: 2
+    n_layer: 3
+    n_head: 4
     n_embd: 96
     max_length: 256
-    epochs: 4.0
+    epochs: 5.0
     batch_size: 16
     learning_rate: 0.002
     seed: 0
-    max_train_examples: 4000
+    max_train_examples: 4500
   num_candidates: 4
 synthesis:
   seed: 0

@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from pipeline.env.actions import Action
 from pipeline.env.observation import Observation
 
-RENDERING_VERSION = "ddcg-text-v2"
+RENDERING_VERSION = "ddcg-text-v3"
 HISTORY_SHOWN = 4  # recent executed actions kept in the text
 
 
@@ -43,7 +43,8 @@ def render_state(goal_text: str, obs: Observation, history: Sequence[str], goal_
         tags += [f"on {names.get(s, '?')}({s})" for s in o.on] + (["near"] if o.id in obs.close else [])
         objs.append(f"{o.class_name}({o.id})" + (f"[{','.join(tags)}]" if tags else ""))
     parts.append("see: " + " ".join(objs))
-    parts.append("done: " + (" ; ".join(history[-HISTORY_SHOWN:]) or "none"))
+    # not "done:": that is the local planner's stop word, and the policy confused the two
+    parts.append("history: " + (" ; ".join(history[-HISTORY_SHOWN:]) or "none"))
     return " | ".join(parts)
 
 

@@ -13,5 +13,5 @@ if __name__ == "__main__":
     if kind not in DIRS:
         sys.exit(f"usage: train_critic.py {{{'|'.join(DIRS)}}}")
     name = DIRS[kind]
-    run_stage(f"train_{name}", lambda p: train_critic_flow(kind, getattr(p.critics, kind), "data/critic_data",
+    run_stage(f"train_{name}", lambda p: train_critic_flow(kind, p.critics.train_params(kind), "data/critic_data",
                                                            f"models/{name}", f"reports/critic_{name}_train.json"))

@@ -13,7 +13,7 @@ def kitchen_episode(n_plates: int = 1, episode_id: str = "test-0", into: str = "
     """Plates on the kitchen counter; goal: put them inside the (closed) microwave, or on the table."""
     nodes, edges, plates = [], [], []
     for k in range(n_plates):
-        pid = 1001 + k
+        pid = 901 + k
         plates.append(pid)
         nodes.append({"id": pid, "class_name": "plate", "category": "Props", "properties": ["GRABBABLE", "RECIPIENT", "SURFACES"], "states": []})
         edges += [{"from_id": pid, "relation_type": "ON", "to_id": COUNTER}, {"from_id": pid, "relation_type": "INSIDE", "to_id": KITCHEN}]

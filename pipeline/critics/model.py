@@ -5,8 +5,11 @@
 - DGAP's critic, `train_dgap_critic`: one output, MSE, on every row (0-10): feasibility and quality in one score.
 
 A row's text is rendered by `pipeline.text.render_critic_input`; it is encoded as the pair (state, action)
-so truncation only ever shortens the state and the candidate action is always seen. Regression targets are
-scaled to about [-1, 1] (`label_center`, `label_scale` in the meta) and scaled back when scoring.
+so truncation only ever shortens the state and the candidate action is always seen, and each `name(123)`
+is fed as `name 123` (the parser reads both alike): a quarter fewer WordPiece tokens, so a quarter less
+compute per candidate, and realistic inputs fit 256 tokens whole. The encoding's version (`INPUT_FORMAT`)
+is stored with the checkpoint beside the rendering's. Regression targets are scaled to about [-1, 1]
+(`label_center`, `label_scale` in the meta) and scaled back when scoring.
 
 A trained critic directory holds the model, its tokenizer and `critic_meta.json` (see `META_FILE`).
 """
@@ -16,6 +19,7 @@ import json
 import logging
 import math
 import os
+import re
 import shutil
 import time
 from pathlib import Path
@@ -34,6 +38,8 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 CRITIC_KINDS = ("feasibility", "quality", "dgap")
 META_FILE = "critic_meta.json"
 ACTION_SEP = " || action: "  # where render_critic_input puts the candidate
+INPUT_FORMAT = "state-action-pair/compact-ids-v1"  # how `encode` turns a text into tokens; stored with checkpoints
+_ID_RE = re.compile(r"\((\d+)\)")  # "cup(1002)" -> "cup 1002": "(", ")" are a WordPiece token each
 REQUIRED_COLUMNS = ("text", "feasible", "score", "kind", "perturbation")
 # Regression targets: (score - center) / scale, so both regressors start near their target range.
 LABEL_SCALING = {"quality": (6.5, 3.5), "dgap": (5.0, 5.0)}
@@ -56,8 +62,10 @@ def resolve_backbone(backbone: str) -> str:
 
 
 def split_state_action(text: str) -> tuple[str, str]:
+    """(state, "action: ...") of a render_critic_input text, ids compacted; a text without the separator is all state."""
     state, sep, action = text.partition(ACTION_SEP)
-    return (state, "action: " + action) if sep else (text, "")
+    state, action = (state, "action: " + action) if sep else (text, "")
+    return _ID_RE.sub(r" \1", state), _ID_RE.sub(r" \1", action)
 
 
 def encode(tokenizer, texts: list[str], max_length: int, **kwargs):
@@ -230,6 +238,7 @@ def train_critic(kind: str, train_df: pd.DataFrame, val_df: pd.DataFrame, params
             "kind": kind,
             "output": "p_feasible" if kind == "feasibility" else "score",
             "rendering_version": RENDERING_VERSION,
+            "input_format": INPUT_FORMAT,
             "backbone": params.backbone,
             "num_layers": int(model.config.num_hidden_layers),
             "max_length": params.max_length,

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.critics.model import CRITIC_KINDS, META_FILE, encode  # (also sets OMP_WAIT_POLICY=PASSIVE)
-from pipeline.text import check_rendering
+from pipeline.critics.model import CRITIC_KINDS, INPUT_FORMAT, META_FILE, encode  # (also sets OMP_WAIT_POLICY=PASSIVE)
+from pipeline.text import RenderingMismatch, check_rendering
 
 WEIGHT_FILES = ("model.safetensors", "pytorch_model.bin")
 
@@ -38,6 +38,9 @@ def read_meta(path: str | Path) -> dict:
     if not isinstance(meta, dict) or meta.get("kind") not in CRITIC_KINDS:
         raise CriticLoadError(f"{meta_path}: 'kind' must be one of {CRITIC_KINDS}, found {meta.get('kind') if isinstance(meta, dict) else meta!r}")
     check_rendering(meta.get("rendering_version"), f"critic {d}")
+    if meta.get("input_format") != INPUT_FORMAT:
+        raise RenderingMismatch(f"critic {d} was trained on input format {meta.get('input_format')!r}, "
+                                f"this code encodes {INPUT_FORMAT!r} (retrain it)")
     return meta
 
 

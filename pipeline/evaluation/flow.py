@@ -25,7 +25,7 @@ def _rows(episodes_dir: str, split: str, limit: int | None) -> list[dict]:
 def make_spec(params: Params, planner_dir: str, critic_dirs: dict[str, str], tau: float, beta: float,
               dgap_threshold: float | None = None) -> EvalSpec:
     return EvalSpec(params.planner.backend.model_dump(), planner_dir, params.planner.num_candidates, dict(critic_dirs),
-                    params.evaluation.model_dump(), tau, beta, dgap_threshold)
+                    params.evaluation.model_dump(), tau, beta, dgap_threshold, params.critics.scoring.model_dump())
 
 
 @flow(name="tune-tau-beta", log_prints=False, persist_result=False)

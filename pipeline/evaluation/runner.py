@@ -33,6 +33,7 @@ class EvalSpec:
     tau: float = 8.0
     beta: float = 1.0
     dgap_threshold: float | None = None  # None: tau
+    scoring: dict = field(default_factory=dict)  # CriticScoringParams dump (batching, int8, cache)
     torch_threads: int = 1
 
 
@@ -48,15 +49,16 @@ def components(spec: EvalSpec):
     if key not in _COMPONENTS:
         import torch
 
-        from pipeline.config import PlannerBackend
-        from pipeline.critics.scorer import load_critic
+        from pipeline.config import CriticScoringParams, PlannerBackend
+        from pipeline.critics.scorer import load_critic_from_params
         from pipeline.planners.local import LocalPlanner
         from pipeline.planners.registry import make_planner
 
         torch.set_num_threads(spec.torch_threads)
         backend = PlannerBackend(**spec.planner_backend)
         planner = make_planner(backend, local_factory=lambda: LocalPlanner(spec.planner_dir, num_beams=spec.num_candidates))
-        critics = {name: load_critic(path) for name, path in spec.critic_dirs.items()}
+        scoring = CriticScoringParams(**spec.scoring)
+        critics = {name: load_critic_from_params(path, scoring) for name, path in spec.critic_dirs.items()}
         _COMPONENTS.clear()
         _COMPONENTS[key] = (planner, critics)
     return _COMPONENTS[key]

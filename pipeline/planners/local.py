@@ -36,7 +36,7 @@ class CheckpointError(RuntimeError):
     pass
 
 
-MAX_ID_TOKEN = 4000  # every node id below this is one token, seen in training or not
+MAX_ID_TOKEN = 1000  # every node id below this is one token, seen in training or not (apartment ids stay < 500)
 
 
 def build_tokenizer(texts: list[str]) -> PreTrainedTokenizerFast:
@@ -123,6 +123,13 @@ def train_local_planner(train: list[TrainExample], val: list[TrainExample], para
     return meta
 
 
+def ground(action: Action, known: dict[int, str]) -> Action:
+    """Take each argument's name from the observation by its id: the policy writes the name and the
+    id as separate tokens and gets the id right far more often than the name (measured: most of its
+    early failures were a visible id with another object's name)."""
+    return Action(action.verb, tuple((known.get(i, n), i) for n, i in action.args))
+
+
 def _rejected_actions(ctx: PlannerContext) -> set[str]:
     out = set()
     for f in ctx.feedback:
@@ -177,7 +184,7 @@ class LocalPlanner:
 
     def propose(self, ctx: PlannerContext, n: int = 1) -> list[Candidate]:
         rejected = _rejected_actions(ctx)
-        k = max(n, self.num_beams) + len(rejected)
+        k = 2 * max(n, self.num_beams) + len(rejected)  # grounding merges beams that differ only in a name
         start = time.perf_counter()
         beams = self._beams(prompt_text(ctx), k)
         self.usage.add(0, 0, time.perf_counter() - start)
@@ -190,8 +197,9 @@ class LocalPlanner:
                     out.append(Candidate(text, None, logprob, "stop"))
                 continue
             try:
-                action = parse_action(text, known)
+                action = ground(parse_action(text, known), known)
                 key = short_action(action)
+                text = key
             except ActionParseError as e:
                 action, key = None, text
                 err = str(e)
@@ -220,7 +228,8 @@ class LocalPlanner:
         for ctx, seq in zip(ctxs, out[:, width:]):
             text = detokenize(self.tokenizer.convert_ids_to_tokens(seq.tolist()))
             try:
-                result.append(Candidate(text, parse_action(text, ctx.observation.known())))
+                action = ground(parse_action(text, ctx.observation.known()), ctx.observation.known())
+                result.append(Candidate(short_action(action), action))
             except ActionParseError as e:
                 result.append(Candidate(text, None, 0.0, "stop" if text == DONE_TEXT else str(e)))
         return result

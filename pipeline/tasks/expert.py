@@ -13,8 +13,8 @@ Strategy (greedy, privileged: it reads the full state):
 Every action is sent to the simulator; a WALK is added only when the next action is not
 feasible from where the character stands (the simulator's closeness is loose: standing at a
 counter is close to what stands on it and beside it). Before any action that names an id the
-agent cannot see yet (LID's partial view), it walks into the room that holds it, the rule of
-the visibility rule (walk into a room before naming its objects) applied while planning (`verify_plan` checks it on the built data).
+agent cannot see yet (LID's partial view), it walks into the room that holds it, a rule applied
+while planning (`verify_plan` checks it on the built data).
 Any action that fails raises `ExpertError` naming the episode. `verify_plan` replays a plan
 from the initial state.
 
@@ -87,8 +87,7 @@ class _Expert:
 
     def see(self, action: Action) -> None:
         """Before naming an id the agent cannot see, walk into the room that holds it (and, unless the
-        action is itself a walk, up to it again), applied while
-        planning, so the trip-size choice compares the final plans and no second replay is needed."""
+        action is itself a walk, up to it again), while planning, so the trip-size choice compares the final plans and no second replay is needed."""
         for i in action.ids:
             if not unseen_ids(self.state, self.env.char_id, [i], self.rooms):
                 continue

@@ -70,9 +70,11 @@ def test_pair_encoding_keeps_the_action(trained):
     tok = AutoTokenizer.from_pretrained(str(trained["backbone"]))
     text = "goal: x | see: " + " ".join(f"cup({i})" for i in range(200)) + " || action: grab plate(7)"
     state, action = split_state_action(text)
-    assert action == "action: grab plate(7)" and not state.endswith("action")
+    assert action == "action: grab plate 7" and state.startswith("goal: x | see: cup 0 cup 1 ")
     ids = encode(tok, [text], 48)["input_ids"][0]
-    assert len(ids) == 48 and tok.decode(ids).endswith("action : grab plate ( 7 ) [SEP]")
+    assert len(ids) == 48 and tok.decode(ids).endswith("action : grab plate 7 [SEP]")
+    # raw planner text that is not an action keeps its parentheses
+    assert split_state_action("s || action: grab ((cup")[1] == "action: grab ((cup"
 
 
 def test_stratified_sample():

@@ -134,3 +134,12 @@ def test_rendering_mismatch(trained, tmp_path):
     (d / META_FILE).write_text(json.dumps(meta))
     with pytest.raises(RenderingMismatch):
         load_critic(d)
+
+
+def test_input_format_mismatch(trained, tmp_path):
+    d = _copy(trained["cf"], tmp_path)
+    meta = json.loads((d / META_FILE).read_text())
+    meta["input_format"] = "plain-v0"
+    (d / META_FILE).write_text(json.dumps(meta))
+    with pytest.raises(RenderingMismatch, match="plain-v0"):
+        load_critic(d)

@@ -33,8 +33,8 @@ def test_detokenize_joins_ids():
 
 def test_every_id_is_one_token():
     tok = build_tokenizer(["walk plate(12)"])
-    ids = tok("grab plate(3999)", add_special_tokens=False)["input_ids"]
-    assert tok.convert_ids_to_tokens(ids) == ["[UNK]", "plate", "(", "3999", ")"]
+    ids = tok("grab plate(999)", add_special_tokens=False)["input_ids"]
+    assert tok.convert_ids_to_tokens(ids) == ["[UNK]", "plate", "(", "999", ")"]
 
 
 def test_trained_policy_imitates_and_returns_ranked_candidates(trained):
