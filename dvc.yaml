@@ -40,6 +40,7 @@ stages:
       - stages/synthesize.py
       - pipeline/critics/synthesis.py
       - pipeline/critics/flow.py
+      - pipeline/planners/local.py
       - pipeline/text.py
       - data/episodes
       - models/planner

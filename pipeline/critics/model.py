@@ -149,7 +149,7 @@ def _compute_metrics(kind: str):
 
 
 def load_backbone(params: CriticTrainParams, kind: str):
-    from transformers import AutoModelForSequenceClassification, AutoTokenizer
+    from transformers import AutoConfig, AutoModelForSequenceClassification, AutoTokenizer
     from transformers.utils import logging as hf_logging
 
     path = resolve_backbone(params.backbone)
@@ -158,6 +158,9 @@ def load_backbone(params: CriticTrainParams, kind: str):
     verbosity = hf_logging.get_verbosity()
     hf_logging.set_verbosity_error()  # dropped layers and the new head are expected, not worth a report
     try:
+        config = AutoConfig.from_pretrained(path, local_files_only=True)
+        if params.num_layers is not None and params.num_layers > config.num_hidden_layers:
+            raise ValueError(f"num_layers={params.num_layers} exceeds the {config.num_hidden_layers} layers of backbone {path}")
         tokenizer = AutoTokenizer.from_pretrained(path, local_files_only=True)
         model = AutoModelForSequenceClassification.from_pretrained(path, num_labels=1, problem_type=problem,
                                                                    local_files_only=True, **extra)
@@ -165,8 +168,6 @@ def load_backbone(params: CriticTrainParams, kind: str):
         raise FileNotFoundError(f"critic backbone {params.backbone!r} ({path}) cannot be loaded offline: {e}") from None
     finally:
         hf_logging.set_verbosity(verbosity)
-    if params.num_layers is not None and params.num_layers > model.config.num_hidden_layers:
-        raise ValueError(f"num_layers={params.num_layers} exceeds the backbone's {model.config.num_hidden_layers} layers")
     return tokenizer, model
 
 
@@ -227,8 +228,7 @@ def train_critic(kind: str, train_df: pd.DataFrame, val_df: pd.DataFrame, params
         t0 = time.time()
         trainer.train()
         train_seconds = time.time() - t0
-        val_metrics = {k.removeprefix("eval_"): float(v) for k, v in trainer.evaluate().items()
-                       if isinstance(v, (int, float)) and v is not None}
+        val_metrics = _best_eval(trainer)
         trainer.save_model(str(tmp))
         tokenizer.save_pretrained(str(tmp))
         shutil.rmtree(tmp.parent / "checkpoints", ignore_errors=True)
@@ -257,6 +257,16 @@ def train_critic(kind: str, train_df: pd.DataFrame, val_df: pd.DataFrame, params
         }
         (tmp / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     return meta
+
+
+def _best_eval(trainer) -> dict:
+    """The validation metrics of the kept checkpoint (lowest eval loss), without another pass over the data."""
+    evals = [h for h in trainer.state.log_history if "eval_loss" in h]
+    if not evals:
+        return {}
+    best = min(evals, key=lambda h: h["eval_loss"])
+    keep = {k.removeprefix("eval_"): float(v) for k, v in best.items() if isinstance(v, (int, float)) and v is not None}
+    return {k: v for k, v in keep.items() if k not in ("runtime", "samples_per_second", "steps_per_second")}
 
 
 def _best_step(trainer) -> int | None:

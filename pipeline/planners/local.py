@@ -19,9 +19,9 @@ from pathlib import Path
 
 import torch
 from tokenizers import Tokenizer, models, pre_tokenizers
-from transformers import GPT2Config, GPT2LMHeadModel, PreTrainedTokenizerFast
+from transformers import GPT2Config, GPT2LMHeadModel, LogitsProcessor, LogitsProcessorList, PreTrainedTokenizerFast
 
-from pipeline.env.actions import Action
+from pipeline.env.actions import ARITY, Action
 from pipeline.env.parser import ActionParseError, extract_action, parse_action
 from pipeline.planners.base import Candidate, PlannerContext, PlannerUsage
 from pipeline.text import RENDERING_VERSION, check_rendering, render_state, short_action
@@ -130,6 +130,28 @@ def ground(action: Action, known: dict[int, str]) -> Action:
     return Action(action.verb, tuple((known.get(i, n), i) for n, i in action.args))
 
 
+class ArityLogitsProcessor(LogitsProcessor):
+    """No end-of-action before the verb has all its arguments (`putin` needs two `name(id)`).
+
+    Beam search sums log-probabilities, so it prefers short sequences; the policy trained here
+    put end-of-sequence after the first argument of `putin`/`putback` more often than not."""
+
+    def __init__(self, tokenizer, prompt_len: int):
+        self.eos = tokenizer.eos_token_id
+        self.close = tokenizer.convert_tokens_to_ids(")")
+        self.verbs = {tokenizer.convert_tokens_to_ids(v.lower()): n for v, n in ARITY.items()}
+        self.prompt_len = prompt_len
+
+    def __call__(self, input_ids: torch.LongTensor, scores: torch.FloatTensor) -> torch.FloatTensor:
+        gen = input_ids[:, self.prompt_len:]
+        if gen.shape[1] == 0:
+            return scores
+        need = torch.tensor([self.verbs.get(int(v), 0) for v in gen[:, 0]], device=scores.device)
+        have = (gen == self.close).sum(dim=1)
+        scores[have < need, self.eos] = float("-inf")
+        return scores
+
+
 def _rejected_actions(ctx: PlannerContext) -> set[str]:
     out = set()
     for f in ctx.feedback:
@@ -174,6 +196,7 @@ class LocalPlanner:
             out = self.model.generate(ids, attention_mask=torch.ones_like(ids), max_new_tokens=self.max_new_tokens,
                                       num_beams=k, num_return_sequences=k, do_sample=False, length_penalty=0.0,
                                       early_stopping=True, output_scores=True, return_dict_in_generate=True,
+                                      logits_processor=LogitsProcessorList([ArityLogitsProcessor(self.tokenizer, ids.shape[1])]),
                                       eos_token_id=self.tokenizer.eos_token_id, pad_token_id=self.tokenizer.pad_token_id)
         n_in = ids.shape[1]
         result = []
@@ -222,6 +245,7 @@ class LocalPlanner:
         start = time.perf_counter()
         with torch.no_grad():
             out = self.model.generate(ids, attention_mask=mask, max_new_tokens=self.max_new_tokens, do_sample=False,
+                                      logits_processor=LogitsProcessorList([ArityLogitsProcessor(self.tokenizer, width)]),
                                       eos_token_id=self.tokenizer.eos_token_id, pad_token_id=pad)
         self.usage.add(0, 0, time.perf_counter() - start)
         result = []

@@ -99,6 +99,8 @@ def test_bad_training_data(tmp_path, trained):
         train_feasibility_critic(good[good.feasible == 1], good, params, tmp_path / "x")
     with pytest.raises(FileNotFoundError, match="cannot be loaded offline"):
         train_feasibility_critic(good, good, params.model_copy(update={"backbone": str(tmp_path / "nope")}), tmp_path / "x")
+    with pytest.raises(ValueError, match="num_layers=5 exceeds"):
+        train_feasibility_critic(good, good, params.model_copy(update={"num_layers": 5}), tmp_path / "x")
     assert not (tmp_path / "x").exists()
 
 
