@@ -137,9 +137,9 @@ stages:
           cache: false
 
   evaluate:
-    cmd: python stages/evaluate.py main
+    cmd: python stages/run_evaluation.py main
     deps: &eval_deps
-      - stages/evaluate.py
+      - stages/run_evaluation.py
       - pipeline/evaluation
       - pipeline/agents
       - pipeline/planners
@@ -160,7 +160,7 @@ stages:
           persist: true  # a killed run resumes from the records already written
 
   ablations:
-    cmd: python stages/evaluate.py ablations
+    cmd: python stages/run_evaluation.py ablations
     deps: *eval_deps
     params:
       - planner.backend

@@ -67,39 +67,39 @@ critics:
     backbone: minilm
     num_layers: 3
     max_length: 96
-    learning_rate: 5.0e-05
+    learning_rate: 0.0001
     weight_decay: 0.01
     warmup_ratio: 0.1
     batch_size: 16
-    epochs: 1.0
+    epochs: 2.0
     seed: 42
-    max_train_rows: 1500
+    max_train_rows: 2500
     max_val_rows: 800
     evals_per_epoch: 1
   quality:
     backbone: minilm
     num_layers: 3
     max_length: 96
-    learning_rate: 5.0e-05
+    learning_rate: 0.0001
     weight_decay: 0.01
     warmup_ratio: 0.1
     batch_size: 16
-    epochs: 1.0
+    epochs: 2.0
     seed: 42
-    max_train_rows: 1500
+    max_train_rows: 2500
     max_val_rows: 800
     evals_per_epoch: 1
   dgap:
     backbone: minilm
     num_layers: 3
     max_length: 96
-    learning_rate: 5.0e-05
+    learning_rate: 0.0001
     weight_decay: 0.01
     warmup_ratio: 0.1
     batch_size: 16
-    epochs: 1.0
+    epochs: 2.0
     seed: 42
-    max_train_rows: 1500
+    max_train_rows: 2500
     max_val_rows: 800
     evals_per_epoch: 1
   scoring:

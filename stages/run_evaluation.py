@@ -1,4 +1,4 @@
-"""DVC stages evaluate / ablations: `python stages/evaluate.py main|ablations` runs the methods on the
+"""DVC stages evaluate / ablations (not named evaluate.py: on sys.path it would shadow the `evaluate` package): `python stages/run_evaluation.py main|ablations` runs the methods on the
 test splits (and the planner alone on validation too). Outs: data/records/<main|ablations>/."""
 import sys
 
@@ -22,5 +22,5 @@ def body(p, which: str):
 if __name__ == "__main__":
     which = sys.argv[1] if len(sys.argv) == 2 else ""
     if which not in ("main", "ablations"):
-        sys.exit("usage: evaluate.py main|ablations")
+        sys.exit("usage: run_evaluation.py main|ablations")
     run_stage("evaluate" if which == "main" else "ablations", lambda p: body(p, which))
