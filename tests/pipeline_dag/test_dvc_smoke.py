@@ -51,8 +51,8 @@ def test_dvc_repro_first_stage_and_param_change(tmp_path):
     (work / "params.yaml").write_text(yaml.safe_dump(params))
     assert "build_episodes" not in status(work)
 
-    # a generator param makes it stale, naming the param
+    # a generator param makes it stale (the stage tracks its whole `episodes` section)
     params["episodes"]["seed"] = 7
     (work / "params.yaml").write_text(yaml.safe_dump(params))
     st = status(work)
-    assert "build_episodes" in st and "episodes.seed" in json.dumps(st["build_episodes"])
+    assert st["build_episodes"] == [{"changed deps": {"params.yaml": {"episodes": "modified"}}}]
