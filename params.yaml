@@ -109,22 +109,21 @@ critics:
     num_threads: null
 evaluation:
   seed: 0
-  max_steps: 40
+  max_steps: 25
   max_retries: 3
   fallback: best_rejected
   selection: argmax
   tau_grid:
   - 5.0
-  - 7.0
-  - 8.5
+  - 8.0
   beta_grid:
   - 1.0
-  - 5.0
+  - 4.0
   feasibility_threshold: 0.5
   planner_timeout_s: 120.0
   tree_planner_plans: 2
-  episodes_per_split: 12
-  validation_episodes: 10
+  episodes_per_split: 8
+  validation_episodes: 8
   task_runner: processes
   workers: 2
   methods:

@@ -14,7 +14,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import torch  # noqa: E402
 
 from pipeline.planners.base import PlannerContext  # noqa: E402
-from pipeline.planners.local import LocalPlanner, prompt_text  # noqa: E402
+from pipeline.planners.local import LocalPlanner  # noqa: E402
 from pipeline.tasks.replay import expert_steps  # noqa: E402
 from pipeline.tasks.splits import load_split  # noqa: E402
 
@@ -49,7 +49,7 @@ def main() -> None:
     p1, p4, pb = fresh(), fresh(), fresh()
     out = {
         "torch_threads": args.threads, "contexts": len(ctxs),
-        "greedy_single_per_s": round(rate(lambda cs: [p1._beam_search(prompt_text(c), 1) for c in cs], ctxs), 1),
+        "greedy_single_per_s": round(rate(lambda cs: [p1.propose_batch([c]) for c in cs], ctxs), 1),
         "beam4_single_per_s": round(rate(lambda cs: [p4.propose(c, 4) for c in cs], ctxs), 1),
         "greedy_batched16_per_s": round(rate(lambda cs: [pb.propose_batch(cs[i:i + 16]) for i in range(0, len(cs), 16)], ctxs), 1),
     }

@@ -109,6 +109,26 @@ def _finalise(path: Path, order: list[str]) -> None:
     os.replace(tmp, path)
 
 
+def _append(path: Path, recs: list[dict]) -> None:
+    with open(path, "a") as f:
+        for r in recs:
+            f.write(json.dumps(r, sort_keys=True) + "\n")
+
+
+# Module level, closing over nothing: worker processes unpickle the task with the flow's context,
+# and a closure holding a tqdm bar does not survive that.
+@flow(name="evaluate-episodes", log_prints=False, persist_result=False)
+def fan_out(spec: EvalSpec, pending: list, paths: dict[str, str]) -> None:
+    bar = tqdm(total=sum(len(rows) for _, _, rows in pending), desc="episodes", mininterval=5)
+    futures = {run_episodes_task.submit(spec, m, rows): (m, s) for m, s, rows in pending}
+    for fut in as_completed(list(futures)):
+        m, s = futures[fut]
+        recs = fut.result()
+        _append(Path(paths[f"{m}/{s}"]), recs)
+        bar.update(len(recs))
+    bar.close()
+
+
 def make_task_runner(kind: str, workers: int):
     if kind == "processes":
         return ProcessPoolTaskRunner(max_workers=workers)
@@ -137,29 +157,15 @@ def run_jobs(jobs: list[tuple[str, str]], episodes: dict[str, list[dict]], spec:
         todo = [r for r in episodes[split] if r["episode_id"] not in done]
         for i in range(0, len(todo), chunk_size):
             pending.append((method, split, todo[i:i + chunk_size]))
-    total = sum(len(rows) for _, _, rows in pending)
-    bar = tqdm(total=total, desc="episodes", mininterval=5)
-
-    def store(method, split, recs):
-        with open(paths[(method, split)], "a") as f:
-            for r in recs:
-                f.write(json.dumps(r, sort_keys=True) + "\n")
-        bar.update(len(recs))
-
     runner = make_task_runner(task_runner, workers)
     if runner is None:
+        bar = tqdm(total=sum(len(rows) for _, _, rows in pending), desc="episodes", mininterval=5)
         for method, split, rows in pending:
-            store(method, split, run_episodes(spec, method, rows))
-    else:
-        @flow(name="evaluate-episodes", task_runner=runner, log_prints=False, persist_result=False)
-        def fan_out():
-            futures = {run_episodes_task.submit(spec, m, rows): (m, s) for m, s, rows in pending}
-            for fut in as_completed(list(futures)):
-                store(*futures[fut], fut.result())
-
-        if pending:
-            fan_out()
-    bar.close()
+            _append(paths[(method, split)], run_episodes(spec, method, rows))
+            bar.update(len(rows))
+        bar.close()
+    elif pending:
+        fan_out.with_options(task_runner=runner)(spec, pending, {f"{m}/{s}": str(p) for (m, s), p in paths.items()})
     for (method, split), path in paths.items():
         _finalise(path, [r["episode_id"] for r in episodes[split]])
     return paths
