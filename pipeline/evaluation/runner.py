@@ -118,7 +118,9 @@ def _append(path: Path, recs: list[dict]) -> None:
 # Module level, closing over nothing: worker processes unpickle the task with the flow's context,
 # and a closure holding a tqdm bar does not survive that.
 @flow(name="evaluate-episodes", log_prints=False, persist_result=False)
-def fan_out(spec: EvalSpec, pending: list, paths: dict[str, str]) -> None:
+def fan_out(spec: EvalSpec, pending_file: str, paths: dict[str, str]) -> None:
+    # the episodes travel in a file: flow parameters go to the Prefect API, which refuses large ones (HTTP 422)
+    pending = json.loads(Path(pending_file).read_text())
     bar = tqdm(total=sum(len(rows) for _, _, rows in pending), desc="episodes", mininterval=5)
     futures = {run_episodes_task.submit(spec, m, rows): (m, s) for m, s, rows in pending}
     for fut in as_completed(list(futures)):
@@ -165,7 +167,12 @@ def run_jobs(jobs: list[tuple[str, str]], episodes: dict[str, list[dict]], spec:
             bar.update(len(rows))
         bar.close()
     elif pending:
-        fan_out.with_options(task_runner=runner)(spec, pending, {f"{m}/{s}": str(p) for (m, s), p in paths.items()})
+        pending_file = records_dir / ".pending.json"
+        pending_file.write_text(json.dumps(pending))
+        try:
+            fan_out.with_options(task_runner=runner)(spec, str(pending_file), {f"{m}/{s}": str(p) for (m, s), p in paths.items()})
+        finally:
+            pending_file.unlink(missing_ok=True)
     for (method, split), path in paths.items():
         _finalise(path, [r["episode_id"] for r in episodes[split]])
     return paths
