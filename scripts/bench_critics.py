@@ -3,8 +3,8 @@
 For each given critic: candidates/s for fp32 vs dynamic int8, batch 1 vs batch 32, cold (cache off)
 vs cached (the same texts again); and int8's held-out quality beside fp32's on the same rows.
 
-    .venv/bin/python scripts/bench_critics.py --cf models/critic_feasibility --cq models/critic_quality \
-        --dgap models/critic_dgap --data data/critic_data/novel_scenes.parquet
+    .venv/bin/python scripts/bench_critics.py --cf models/cf --cq models/cq \
+        --dgap models/dgap --data data/critic_data/novel_scenes.parquet
 
 Rates are wall-clock; `cpu_s` (process CPU time) is recorded beside them because the 2 cores here are
 shared, and `load` shows how busy the machine was. The issue's target: 200 candidates/s per critic.
