@@ -122,8 +122,8 @@ evaluation:
   feasibility_threshold: 0.5
   planner_timeout_s: 120.0
   tree_planner_plans: 2
-  episodes_per_split: 8
-  validation_episodes: 8
+  episodes_per_split: 20
+  validation_episodes: 16
   task_runner: processes
   workers: 2
   methods:
