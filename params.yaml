@@ -47,11 +47,12 @@ planner:
     n_head: 4
     n_embd: 96
     max_length: 256
-    epochs: 5.0
+    epochs: 6.0
     batch_size: 16
     learning_rate: 0.002
+    dropout: 0.0
     seed: 0
-    max_train_examples: 4500
+    max_train_examples: 6000
   num_candidates: 4
 synthesis:
   seed: 0
@@ -66,41 +67,41 @@ critics:
   feasibility:
     backbone: minilm
     num_layers: 3
-    max_length: 96
-    learning_rate: 0.0001
+    max_length: 256
+    learning_rate: 0.0003
     weight_decay: 0.01
     warmup_ratio: 0.1
     batch_size: 16
     epochs: 2.0
     seed: 42
     max_train_rows: 2500
-    max_val_rows: 800
+    max_val_rows: 600
     evals_per_epoch: 1
   quality:
     backbone: minilm
     num_layers: 3
-    max_length: 96
-    learning_rate: 0.0001
+    max_length: 256
+    learning_rate: 0.0003
     weight_decay: 0.01
     warmup_ratio: 0.1
     batch_size: 16
     epochs: 2.0
     seed: 42
     max_train_rows: 2500
-    max_val_rows: 800
+    max_val_rows: 600
     evals_per_epoch: 1
   dgap:
     backbone: minilm
     num_layers: 3
-    max_length: 96
-    learning_rate: 0.0001
+    max_length: 256
+    learning_rate: 0.0003
     weight_decay: 0.01
     warmup_ratio: 0.1
     batch_size: 16
     epochs: 2.0
     seed: 42
     max_train_rows: 2500
-    max_val_rows: 800
+    max_val_rows: 600
     evals_per_epoch: 1
   scoring:
     batch_size: 64
@@ -114,7 +115,8 @@ evaluation:
   fallback: best_rejected
   selection: argmax
   tau_grid:
-  - 5.0
+  - 4.0
+  - 6.0
   - 8.0
   beta_grid:
   - 1.0
@@ -122,10 +124,11 @@ evaluation:
   feasibility_threshold: 0.5
   planner_timeout_s: 120.0
   tree_planner_plans: 2
-  episodes_per_split: 20
+  episodes_per_split: 30
   validation_episodes: 16
   task_runner: processes
   workers: 2
+  dask_address: null
   methods:
   - lid
   - inner_monologue

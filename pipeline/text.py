@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from pipeline.env.actions import Action
 from pipeline.env.observation import Observation
 
-RENDERING_VERSION = "ddcg-text-v3"
+RENDERING_VERSION = "ddcg-text-v4"  # v4: goal targets named with their ids
 HISTORY_SHOWN = 4  # recent executed actions kept in the text
 
 

@@ -19,13 +19,13 @@ def kitchen_episode(n_plates: int = 1, episode_id: str = "test-0", into: str = "
         edges += [{"from_id": pid, "relation_type": "ON", "to_id": COUNTER}, {"from_id": pid, "relation_type": "INSIDE", "to_id": KITCHEN}]
     if into == "microwave":
         goal = Goal((Predicate("INSIDE", "microwave", MICROWAVE, "plate", n_plates),))
-        plan = [f"[WALK] <microwave> ({MICROWAVE})", f"[OPEN] <microwave> ({MICROWAVE})"]
+        plan = [f"[WALK] <dining_room> ({KITCHEN})", f"[WALK] <microwave> ({MICROWAVE})", f"[OPEN] <microwave> ({MICROWAVE})"]
         for pid in plates:
             plan += [f"[WALK] <plate> ({pid})", f"[GRAB] <plate> ({pid})", f"[WALK] <microwave> ({MICROWAVE})",
                      f"[PUTIN] <plate> ({pid}) <microwave> ({MICROWAVE})"]
     else:
         goal = Goal((Predicate("ON", "table", TABLE, "plate", n_plates),))
-        plan = []
+        plan = [f"[WALK] <dining_room> ({KITCHEN})"]  # the agent starts elsewhere and sees only its room
         for pid in plates:
             plan += [f"[WALK] <plate> ({pid})", f"[GRAB] <plate> ({pid})", f"[WALK] <table> ({TABLE})",
                      f"[PUTBACK] <plate> ({pid}) <table> ({TABLE})"]

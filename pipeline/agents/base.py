@@ -117,6 +117,7 @@ class EpisodeRecord:
     rejected_cq: int = 0  # proposals C_Q (or DGAP's regressor) rejected
     fallbacks: int = 0
     goal_progress: list[int] = field(default_factory=list)  # per predicate, at the end
+    goal_counts: list[int] = field(default_factory=list)  # per predicate, how many it asks for
     planner_seconds: float = 0.0
     critic_seconds: float = 0.0
     wall_seconds: float = 0.0

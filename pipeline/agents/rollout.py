@@ -132,6 +132,7 @@ def rollout(episode, agent: Agent, max_steps: int, seed: int, *, env: VirtualHom
         rec.fallbacks += s.fallback is not None
     rec.success = episode.goal.holds(env.state)
     rec.goal_progress = [min(p.progress(env.state), p.count) for p in episode.goal.predicates]
+    rec.goal_counts = [p.count for p in episode.goal.predicates]
     rec.any_failure = rec.n_executed < rec.n_sent
     rec.failures_by_error_type = dict(sorted(failures.items()))
     rec.wall_seconds = time.perf_counter() - t_start

@@ -8,10 +8,16 @@ A row's text is rendered by `pipeline.text.render_critic_input`; it is encoded a
 so truncation only ever shortens the state and the candidate action is always seen, and each `name(123)`
 is fed as `name 123` (the parser reads both alike): a quarter fewer WordPiece tokens, so a quarter less
 compute per candidate, and realistic inputs fit 256 tokens whole. The encoding's version (`INPUT_FORMAT`)
-is stored with the checkpoint beside the rendering's. Regression targets are scaled to about [-1, 1]
-(`label_center`, `label_scale` in the meta) and scaled back when scoring.
+is stored with the checkpoint beside the rendering's.
 
-A trained critic directory holds the model, its tokenizer and `critic_meta.json` (see `META_FILE`).
+The output is read from the mean of the candidate action's token states (`CandidatePooledCritic`), not from
+[CLS]: the candidates of one state share ~170 state tokens and differ in ~5 action tokens, and on our data a
+[CLS] head stayed at the class prior for 376 steps (MiniLM never trained its [CLS]) while action pooling
+learned from step ~40 (measured). Regression targets are scaled to about [-1, 1] (`label_center`,
+`label_scale` in the meta) and scaled back when scoring.
+
+A trained critic directory holds the encoder (`config.json`, `model.safetensors`), the output layer
+(`critic_head.safetensors`), the tokenizer and `critic_meta.json` (see `META_FILE`).
 """
 from __future__ import annotations
 
@@ -35,8 +41,12 @@ from pipeline.text import RENDERING_VERSION
 # nothing when cores are free. Only effective if torch is not imported yet (pipeline.orchestration sets it too).
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+import torch  # noqa: E402  (after OMP_WAIT_POLICY)
+
 CRITIC_KINDS = ("feasibility", "quality", "dgap")
 META_FILE = "critic_meta.json"
+HEAD_FILE = "critic_head.safetensors"
+ARCHITECTURE = "candidate-mean-pool-v1"  # how the output is read from the encoder; stored with checkpoints
 ACTION_SEP = " || action: "  # where render_critic_input puts the candidate
 INPUT_FORMAT = "state-action-pair/compact-ids-v1"  # how `encode` turns a text into tokens; stored with checkpoints
 _ID_RE = re.compile(r"\((\d+)\)")  # "cup(1002)" -> "cup 1002": "(", ")" are a WordPiece token each
@@ -68,10 +78,74 @@ def split_state_action(text: str) -> tuple[str, str]:
     return _ID_RE.sub(r" \1", state), _ID_RE.sub(r" \1", action)
 
 
-def encode(tokenizer, texts: list[str], max_length: int, **kwargs):
-    """Tokenize critic inputs as (state, action) pairs; the longer part (the state) is what gets truncated."""
+def encode(tokenizer, texts: list[str], max_length: int, return_tensors: str | None = None) -> dict:
+    """Tokenize critic inputs as (state, action) pairs; the longer part (the state) is what gets truncated.
+
+    Adds `candidate_mask`: 1 on the action's tokens (all text tokens when a text has no action part). With
+    return_tensors="pt" the batch is padded to its longest row."""
     states, actions = zip(*(split_state_action(t) for t in texts)) if texts else ((), ())
-    return tokenizer(list(states), list(actions), truncation="longest_first", max_length=max_length, **kwargs)
+    enc = tokenizer(list(states), list(actions), truncation="longest_first", max_length=max_length)
+    masks = []
+    for i in range(len(enc["input_ids"])):
+        seq = enc.sequence_ids(i)
+        m = [int(s == 1) for s in seq]
+        masks.append(m if any(m) else [int(s is not None) for s in seq])
+    enc["candidate_mask"] = masks
+    if return_tensors is None:
+        return dict(enc)
+    return CriticCollator(tokenizer)([{k: enc[k][i] for k in enc} for i in range(len(texts))])
+
+
+class CriticCollator:
+    """Pads a list of encoded rows (tokenizer.pad for the usual keys, zeros for candidate_mask)."""
+
+    def __init__(self, tokenizer):
+        self.tokenizer = tokenizer
+
+    def __call__(self, rows: list[dict]) -> dict:
+        masks = [r["candidate_mask"] for r in rows]
+        labels = [r["labels"] for r in rows] if rows and "labels" in rows[0] else None
+        keep = [{k: v for k, v in r.items() if k in ("input_ids", "attention_mask", "token_type_ids")} for r in rows]
+        batch = self.tokenizer.pad(keep, return_tensors="pt")
+        width = batch["input_ids"].shape[1]
+        left = getattr(self.tokenizer, "padding_side", "right") == "left"
+        batch["candidate_mask"] = torch.tensor([([0] * (width - len(m)) + list(m)) if left else (list(m) + [0] * (width - len(m)))
+                                                for m in masks], dtype=torch.long)
+        if labels is not None:
+            batch["labels"] = torch.tensor(labels, dtype=torch.float32)
+        return batch
+
+
+class CandidatePooledCritic(torch.nn.Module):
+    """An encoder (BERT, RoBERTa, ...) and one linear output on the mean of the candidate's token states."""
+
+    def __init__(self, encoder, kind: str):
+        super().__init__()
+        self.encoder = encoder
+        self.kind = kind
+        self.dropout = torch.nn.Dropout(float(getattr(encoder.config, "hidden_dropout_prob", 0.1)))
+        self.head = torch.nn.Linear(encoder.config.hidden_size, 1)
+
+    def forward(self, input_ids, attention_mask, candidate_mask, token_type_ids=None, labels=None):
+        extra = {} if token_type_ids is None else {"token_type_ids": token_type_ids}
+        states = self.encoder(input_ids=input_ids, attention_mask=attention_mask, **extra).last_hidden_state
+        m = candidate_mask.unsqueeze(-1).to(states.dtype)
+        pooled = (states * m).sum(1) / m.sum(1).clamp(min=1.0)
+        logits = self.head(self.dropout(pooled)).squeeze(-1)
+        if labels is None:
+            return {"logits": logits}
+        labels = labels.to(logits.dtype).view_as(logits)
+        if self.kind == "feasibility":
+            loss = torch.nn.functional.binary_cross_entropy_with_logits(logits, labels)
+        else:
+            loss = torch.nn.functional.mse_loss(logits, labels)
+        return {"loss": loss, "logits": logits}
+
+    def save(self, out_dir: Path) -> None:
+        from safetensors.torch import save_file
+
+        self.encoder.save_pretrained(str(out_dir))
+        save_file({k: v.detach().contiguous() for k, v in self.head.state_dict().items()}, str(out_dir / HEAD_FILE))
 
 
 def check_frame(df: pd.DataFrame, what: str) -> None:
@@ -127,8 +201,6 @@ def _dataset(df: pd.DataFrame, kind: str, tokenizer, max_length: int):
     def tok(batch):
         enc = encode(tokenizer, batch["text"], max_length)
         enc["length"] = [len(ids) for ids in enc["input_ids"]]
-        if kind == "feasibility":  # BCEWithLogits wants labels shaped like the (batch, 1) logits
-            enc["labels"] = [[y] for y in batch["labels"]]
         return enc
 
     return ds.map(tok, batched=True, remove_columns=["text"])
@@ -149,33 +221,36 @@ def _compute_metrics(kind: str):
 
 
 def load_backbone(params: CriticTrainParams, kind: str):
-    from transformers import AutoConfig, AutoModelForSequenceClassification, AutoTokenizer
+    """(tokenizer, CandidatePooledCritic) from the backbone, keeping its first `num_layers` layers."""
+    from transformers import AutoConfig, AutoModel, AutoTokenizer
     from transformers.utils import logging as hf_logging
 
     path = resolve_backbone(params.backbone)
-    problem = "multi_label_classification" if kind == "feasibility" else "regression"  # 1 logit + BCE, or MSE
     extra = {} if params.num_layers is None else {"num_hidden_layers": params.num_layers}
     verbosity = hf_logging.get_verbosity()
-    hf_logging.set_verbosity_error()  # dropped layers and the new head are expected, not worth a report
+    hf_logging.set_verbosity_error()  # dropped layers and the unused pooler are expected, not worth a report
     try:
         config = AutoConfig.from_pretrained(path, local_files_only=True)
         if params.num_layers is not None and params.num_layers > config.num_hidden_layers:
             raise ValueError(f"num_layers={params.num_layers} exceeds the {config.num_hidden_layers} layers of backbone {path}")
         tokenizer = AutoTokenizer.from_pretrained(path, local_files_only=True)
-        model = AutoModelForSequenceClassification.from_pretrained(path, num_labels=1, problem_type=problem,
-                                                                   local_files_only=True, **extra)
+        if not getattr(tokenizer, "is_fast", False):
+            raise ValueError(f"backbone {path}: the critics need a fast tokenizer (tokenizer.json)")
+        try:
+            encoder = AutoModel.from_pretrained(path, local_files_only=True, add_pooling_layer=False, **extra)
+        except TypeError:  # an architecture without a pooler switch
+            encoder = AutoModel.from_pretrained(path, local_files_only=True, **extra)
     except OSError as e:
         raise FileNotFoundError(f"critic backbone {params.backbone!r} ({path}) cannot be loaded offline: {e}") from None
     finally:
         hf_logging.set_verbosity(verbosity)
-    return tokenizer, model
+    return tokenizer, CandidatePooledCritic(encoder, kind)
 
 
 def train_critic(kind: str, train_df: pd.DataFrame, val_df: pd.DataFrame, params: CriticTrainParams,
                  out_dir: str | Path) -> dict:
     """Fine-tune one critic; validation loss picks the checkpoint. Writes out_dir atomically; returns the meta."""
-    import torch
-    from transformers import DataCollatorWithPadding, Trainer, TrainingArguments, set_seed
+    from transformers import Trainer, TrainingArguments, set_seed
 
     check_frame(train_df, "training data")
     check_frame(val_df, "validation data")
@@ -222,14 +297,16 @@ def train_critic(kind: str, train_df: pd.DataFrame, val_df: pd.DataFrame, params
             disable_tqdm=True,
             dataloader_num_workers=0,
             dataloader_pin_memory=torch.cuda.is_available(),
+            label_names=["labels"],
         )
         trainer = Trainer(model=model, args=args, train_dataset=train_ds, eval_dataset=val_ds,
-                          data_collator=DataCollatorWithPadding(tokenizer), compute_metrics=_compute_metrics(kind))
+                          data_collator=CriticCollator(tokenizer), compute_metrics=_compute_metrics(kind))
         t0 = time.time()
         trainer.train()
         train_seconds = time.time() - t0
         val_metrics = _best_eval(trainer)
-        trainer.save_model(str(tmp))
+        tmp.mkdir(parents=True, exist_ok=True)
+        model.save(tmp)
         tokenizer.save_pretrained(str(tmp))
         shutil.rmtree(tmp.parent / "checkpoints", ignore_errors=True)
         center, scale = LABEL_SCALING.get(kind, (0.0, 1.0))
@@ -239,8 +316,10 @@ def train_critic(kind: str, train_df: pd.DataFrame, val_df: pd.DataFrame, params
             "output": "p_feasible" if kind == "feasibility" else "score",
             "rendering_version": RENDERING_VERSION,
             "input_format": INPUT_FORMAT,
+            "architecture": ARCHITECTURE,
+            "loss": "bce" if kind == "feasibility" else "mse",
             "backbone": params.backbone,
-            "num_layers": int(model.config.num_hidden_layers),
+            "num_layers": int(model.encoder.config.num_hidden_layers),
             "max_length": params.max_length,
             "label_center": center,
             "label_scale": scale,

@@ -1,9 +1,9 @@
 """Loading a trained critic for online planning: batched scoring, a cache keyed by input text, optional
 dynamic int8 quantisation, and clear errors for missing, corrupt or mismatched checkpoints.
 
-    cf = load_critic("models/critic_feasibility")     # -> FeasibilityCritic (p_feasible)
-    cq = load_critic("models/critic_quality")         # -> QualityCritic (score)
-    cf.p_feasible(texts); cq.score(texts)              # one forward pass per `batch_size` uncached texts
+    cf = load_critic("models/cf")     # -> FeasibilityScorer (p_feasible), a FeasibilityCritic
+    cq = load_critic("models/cq")     # -> QualityScorer (score), a QualityCritic; also DGAP (models/dgap)
+    cf.p_feasible(texts); cq.score(texts)   # one forward pass per `batch_size` uncached texts
 """
 from __future__ import annotations
 
@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.critics.model import CRITIC_KINDS, INPUT_FORMAT, META_FILE, encode  # (also sets OMP_WAIT_POLICY=PASSIVE)
+from pipeline.critics.model import (ARCHITECTURE, CRITIC_KINDS, HEAD_FILE, INPUT_FORMAT, META_FILE,  # also sets
+                                   CandidatePooledCritic, encode)  # OMP_WAIT_POLICY=PASSIVE
 from pipeline.text import RenderingMismatch, check_rendering
 
 WEIGHT_FILES = ("model.safetensors", "pytorch_model.bin")
@@ -38,6 +39,8 @@ def read_meta(path: str | Path) -> dict:
     if not isinstance(meta, dict) or meta.get("kind") not in CRITIC_KINDS:
         raise CriticLoadError(f"{meta_path}: 'kind' must be one of {CRITIC_KINDS}, found {meta.get('kind') if isinstance(meta, dict) else meta!r}")
     check_rendering(meta.get("rendering_version"), f"critic {d}")
+    if meta.get("architecture") != ARCHITECTURE:
+        raise CriticLoadError(f"{meta_path}: architecture {meta.get('architecture')!r}, this code reads {ARCHITECTURE!r} (retrain it)")
     if meta.get("input_format") != INPUT_FORMAT:
         raise RenderingMismatch(f"critic {d} was trained on input format {meta.get('input_format')!r}, "
                                 f"this code encodes {INPUT_FORMAT!r} (retrain it)")
@@ -51,8 +54,9 @@ def _weights_file(d: Path) -> Path:
     raise FileNotFoundError(f"{d / WEIGHT_FILES[0]}: critic weights file not found")
 
 
-def _load_model(d: Path):
-    from transformers import AutoModelForSequenceClassification, AutoTokenizer
+def _load_model(d: Path, kind: str):
+    from safetensors.torch import load_file
+    from transformers import AutoModel, AutoTokenizer
     from transformers.utils import logging as hf_logging
 
     config = d / "config.json"
@@ -65,20 +69,27 @@ def _load_model(d: Path):
     weights = _weights_file(d)
     if weights.suffix == ".safetensors":
         _check_safetensors(weights)
+    head_path = d / HEAD_FILE
+    if not head_path.is_file():
+        raise FileNotFoundError(f"{head_path}: critic output layer not found")
+    _check_safetensors(head_path)
     verbosity = hf_logging.get_verbosity()
     hf_logging.set_verbosity_error()
     try:
-        model = AutoModelForSequenceClassification.from_pretrained(str(d), local_files_only=True)
+        encoder = AutoModel.from_pretrained(str(d), local_files_only=True)
     except Exception as e:
         raise CriticLoadError(f"{weights}: critic weights could not be loaded ({type(e).__name__}: {e})") from None
     finally:
         hf_logging.set_verbosity(verbosity)
+    model = CandidatePooledCritic(encoder, kind)
+    try:
+        model.head.load_state_dict(load_file(str(head_path)))
+    except Exception as e:
+        raise CriticLoadError(f"{head_path}: does not fit this encoder ({type(e).__name__}: {e})") from None
     try:
         tokenizer = AutoTokenizer.from_pretrained(str(d), local_files_only=True)
     except Exception as e:
         raise CriticLoadError(f"{d}: critic tokenizer files are missing or corrupt ({type(e).__name__}: {e})") from None
-    if model.config.num_labels != 1:
-        raise CriticLoadError(f"{d / 'config.json'}: a critic has one output, this model has {model.config.num_labels}")
     return tokenizer, model
 
 
@@ -115,7 +126,7 @@ class _Critic:
         self.batch_size = max(1, int(batch_size))
         self.cache_size = max(0, int(cache_size))
         self.quantized = bool(quantize)
-        self.tokenizer, model = _load_model(self.path)
+        self.tokenizer, model = _load_model(self.path, self.kind)
         model.eval()
         if quantize:
             model = quantize_dynamic_int8(model)
@@ -133,8 +144,8 @@ class _Critic:
         with torch.inference_mode():
             for start in range(0, len(order), self.batch_size):
                 idx = order[start:start + self.batch_size]
-                enc = encode(self.tokenizer, [texts[i] for i in idx], self.max_length, padding=True, return_tensors="pt")
-                logits = self.model(**enc).logits.reshape(-1).double().numpy()
+                enc = encode(self.tokenizer, [texts[i] for i in idx], self.max_length, return_tensors="pt")
+                logits = self.model(**enc)["logits"].reshape(-1).double().numpy()
                 out[idx] = self._transform(logits)
         return out
 

@@ -45,10 +45,13 @@ class Predicate:
         return Predicate(m.group(6), m.group(7), int(m.group(8)))
 
     def text(self) -> str:
-        t = self.target.replace("_", " ")
+        """LID-style: the target instance is named as the observation names it, class and id
+        (`put 2 plate inside the dishwasher(150)`): an apartment may hold several kitchen counters, and
+        the goal means one of them."""
+        t = f"{self.target}({self.target_id})"
         if self.kind in RELATIONS:
             prep = "inside" if self.kind == "INSIDE" else "on"
-            return f"put {self.count} {self.obj.replace('_', ' ')} {prep} the {t}"
+            return f"put {self.count} {self.obj} {prep} the {t}"
         return _TEXT[self.kind].format(t=t)
 
     def progress(self, state: EnvironmentState) -> int:

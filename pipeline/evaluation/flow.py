@@ -22,6 +22,13 @@ def _rows(episodes_dir: str, split: str, limit: int | None) -> list[dict]:
     return rows[:limit] if limit else rows
 
 
+def best_setting(scores: dict[float, tuple[float, float]], prefer: str) -> float:
+    """The grid value with the best (SR, goal progress); remaining ties go to the `prefer`red end
+    ("low": the looser C_Q threshold, "high": the larger beta, closer to the planner's own ranking)."""
+    sign = -1 if prefer == "low" else 1
+    return max(scores, key=lambda v: (*scores[v], sign * v))
+
+
 def make_spec(params: Params, planner_dir: str, critic_dirs: dict[str, str], tau: float, beta: float,
               dgap_threshold: float | None = None) -> EvalSpec:
     return EvalSpec(params.planner.backend.model_dump(), planner_dir, params.planner.num_candidates, dict(critic_dirs),
@@ -31,33 +38,37 @@ def make_spec(params: Params, planner_dir: str, critic_dirs: dict[str, str], tau
 @flow(name="tune-tau-beta", log_prints=False, persist_result=False)
 def tune_flow(params: Params, episodes_dir: str, planner_dir: str, critic_dirs: dict[str, str], records_dir: str,
               report_path: str, curve_path: str) -> dict:
-    """Choose tau (C_Q threshold), then beta (Eq. 3 temperature), by DDCG's SR on validation episodes."""
+    """Choose tau (C_Q threshold), then beta (Eq. 3 temperature), by DDCG's SR on validation episodes
+    (ties broken by goal progress)."""
     ev = params.evaluation
     rows = {"validation": _rows(episodes_dir, "validation", ev.validation_episodes)}
     curve = []
 
-    def sr_at(tau: float, beta: float, method: str = "ddcg") -> float:
+    def score_at(tau: float, beta: float, method: str = "ddcg") -> tuple[float, float]:
+        """(SR, goal progress) on validation: with a weak planner SR ties at 0 across the grid, and
+        the share of goal conditions reached still tells the thresholds apart."""
         spec = make_spec(params, planner_dir, critic_dirs, tau, beta, dgap_threshold=tau)
         paths = run_jobs([(method, "validation")], rows, spec, Path(records_dir) / f"tau{tau:g}_beta{beta:g}",
-                         task_runner=ev.task_runner, workers=ev.workers)
+                         task_runner=ev.task_runner, workers=ev.workers, dask_address=ev.dask_address)
         s = summarize(read_records(paths[(method, "validation")]))
-        curve.append({"method": method, "tau": tau, "beta": beta, "sr": s["sr"], "exec_step": s["exec_step"],
-                      "mean_steps": s["mean_steps"]})
-        return s["sr"]
+        curve.append({"method": method, "tau": tau, "beta": beta, "sr": s["sr"], "goal_progress": s["goal_progress"],
+                      "exec_step": s["exec_step"], "mean_steps": s["mean_steps"]})
+        return s["sr"], s["goal_progress"] or 0.0
 
     beta0 = ev.beta_grid[len(ev.beta_grid) // 2]
-    tau_sr = {t: sr_at(t, beta0) for t in ev.tau_grid}
-    best_tau = max(ev.tau_grid, key=lambda t: (tau_sr[t], -t))  # ties: the looser threshold
-    beta_sr = {beta0: tau_sr[best_tau]}
+    tau_score = {t: score_at(t, beta0) for t in ev.tau_grid}
+    best_tau = best_setting(tau_score, "low")
+    beta_score = {beta0: tau_score[best_tau]}
     for b in ev.beta_grid:
         if b != beta0:
-            beta_sr[b] = sr_at(best_tau, b)
-    best_beta = max(beta_sr, key=lambda b: (beta_sr[b], b))  # ties: stay closer to the planner
+            beta_score[b] = score_at(best_tau, b)
+    best_beta = best_setting(beta_score, "high")
     # DGAP's single-score threshold gets the same search, so the baseline is tuned as fairly as DDCG
-    dgap_sr = {t: sr_at(t, best_beta, "dgap") for t in ev.tau_grid}
-    best_dgap = max(ev.tau_grid, key=lambda t: (dgap_sr[t], -t))
-    result = {"tau": best_tau, "beta": best_beta, "validation_sr": beta_sr[best_beta],
-              "dgap_threshold": best_dgap, "dgap_validation_sr": dgap_sr[best_dgap],
+    dgap_score = {t: score_at(t, best_beta, "dgap") for t in ev.tau_grid}
+    best_dgap = best_setting(dgap_score, "low")
+    result = {"tau": best_tau, "beta": best_beta, "validation_sr": beta_score[best_beta][0],
+              "validation_goal_progress": beta_score[best_beta][1],
+              "dgap_threshold": best_dgap, "dgap_validation_sr": dgap_score[best_dgap][0],
               "validation_episodes": len(rows["validation"]), "curve": curve}
     Path(curve_path).parent.mkdir(parents=True, exist_ok=True)
     pd.DataFrame(curve).to_csv(curve_path, index=False)
@@ -73,5 +84,5 @@ def evaluate_flow(params: Params, methods: list[str], splits: list[str], episode
     rows = {s: _rows(episodes_dir, s, ev.episodes_per_split) for s in splits}
     spec = make_spec(params, planner_dir, critic_dirs, tuning["tau"], tuning["beta"], tuning.get("dgap_threshold"))
     jobs = [(m, s) for m in methods for s in splits]
-    paths = run_jobs(jobs, rows, spec, records_dir, task_runner=ev.task_runner, workers=ev.workers)
+    paths = run_jobs(jobs, rows, spec, records_dir, task_runner=ev.task_runner, workers=ev.workers, dask_address=ev.dask_address)
     return {f"{m}/{s}": str(p) for (m, s), p in paths.items()}

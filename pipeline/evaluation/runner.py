@@ -4,13 +4,18 @@ Records go to `<records_dir>/<method>/<split>.jsonl`, one JSON object per finish
 appended as chunks complete. A killed run resumes: episodes already in the file are skipped,
 and because each episode's seed derives from (seed, method, episode id) and the local planner
 decodes deterministically, the finished file is the same as an uninterrupted run's.
+
+Each record carries `run_key` (a hash of the params that decide an outcome and of the bytes of the
+planner and critic checkpoints) and `episode_hash` (its episode row). Only records whose keys match
+the current run are resumed; the others (a retrained critic, a changed param, a rebuilt episode)
+are dropped and redone, so the records dirs can be DVC `persist` outs without mixing two runs.
 """
 from __future__ import annotations
 
 import hashlib
 import json
 import os
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from prefect import flow, task
@@ -41,6 +46,35 @@ def episode_seed(seed: int, method: str, episode_id: str) -> int:
     return int.from_bytes(hashlib.sha256(f"{seed}/{method}/{episode_id}".encode()).digest()[:4], "little")
 
 
+# evaluation params that choose which or how many episodes run, or where, and not what happens in one
+_NOT_OUTCOME = ("episodes_per_split", "validation_episodes", "task_runner", "workers", "dask_address", "methods")
+
+
+def _digest(path: Path) -> bytes:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.digest()
+
+
+def run_key(spec: EvalSpec) -> str:
+    """Hash of what decides an episode's outcome: the spec (less _NOT_OUTCOME) and every checkpoint file."""
+    h = hashlib.sha256()
+    public = {**asdict(spec), "evaluation": {k: v for k, v in spec.evaluation.items() if k not in _NOT_OUTCOME}}
+    h.update(json.dumps(public, sort_keys=True, default=str).encode())
+    for d in [spec.planner_dir, *(spec.critic_dirs[k] for k in sorted(spec.critic_dirs))]:
+        root = Path(d)
+        for f in sorted(root.rglob("*")) if root.is_dir() else []:
+            if f.is_file():
+                h.update(f.relative_to(root).as_posix().encode() + b"\0" + _digest(f))
+    return h.hexdigest()[:16]
+
+
+def episode_hash(row: dict) -> str:
+    return hashlib.sha256(json.dumps(row, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
 _COMPONENTS: dict = {}  # per process: (planner, critics) by spec, so a worker loads models once
 
 
@@ -64,7 +98,7 @@ def components(spec: EvalSpec):
     return _COMPONENTS[key]
 
 
-def run_episodes(spec: EvalSpec, method: str, rows: list[dict]) -> list[dict]:
+def run_episodes(spec: EvalSpec, method: str, rows: list[dict], key: str = "") -> list[dict]:
     from pipeline.agents.registry import make_agent
     from pipeline.agents.rollout import rollout
     from pipeline.config import EvaluationParams
@@ -78,13 +112,13 @@ def run_episodes(spec: EvalSpec, method: str, rows: list[dict]) -> list[dict]:
     for row in rows:
         ep = Episode.from_row(row)
         rec = rollout(ep, agent, ev.max_steps, episode_seed(ev.seed, method, ep.episode_id))
-        out.append(rec.to_dict())
+        out.append({**rec.to_dict(), "run_key": key, "episode_hash": episode_hash(row)})
     return out
 
 
 @task(name="run-episodes", retries=0, persist_result=False)
-def run_episodes_task(spec: EvalSpec, method: str, rows: list[dict]) -> list[dict]:
-    return run_episodes(spec, method, rows)
+def run_episodes_task(spec: EvalSpec, method: str, rows: list[dict], key: str) -> list[dict]:
+    return run_episodes(spec, method, rows, key)
 
 
 def read_records(path: Path) -> list[dict]:
@@ -100,13 +134,18 @@ def read_records(path: Path) -> list[dict]:
     return out
 
 
-def _finalise(path: Path, order: list[str]) -> None:
-    recs = {r["episode_id"]: r for r in read_records(path)}
-    rank = {e: i for i, e in enumerate(order)}
-    lines = [json.dumps(recs[e], sort_keys=True) for e in sorted(recs, key=lambda e: rank.get(e, len(rank)))]
+def _finalise(path: Path, rows: list[dict], key: str) -> int:
+    """Rewrite the file with the current run's records in episode order (a cut-off last line, records
+    of another run and of episodes not asked for are dropped); returns how many were dropped."""
+    wanted = {r["episode_id"]: episode_hash(r) for r in rows}
+    found = read_records(path)
+    recs = {r["episode_id"]: r for r in found if r.get("run_key") == key and wanted.get(r["episode_id"]) == r.get("episode_hash")}
+    rank = {e: i for i, e in enumerate(wanted)}
+    lines = [json.dumps(recs[e], sort_keys=True) for e in sorted(recs, key=rank.__getitem__)]
     tmp = path.with_suffix(".tmp")
     tmp.write_text("".join(line + "\n" for line in lines))
     os.replace(tmp, path)
+    return len(found) - len(lines)
 
 
 def _append(path: Path, recs: list[dict]) -> None:
@@ -118,11 +157,11 @@ def _append(path: Path, recs: list[dict]) -> None:
 # Module level, closing over nothing: worker processes unpickle the task with the flow's context,
 # and a closure holding a tqdm bar does not survive that.
 @flow(name="evaluate-episodes", log_prints=False, persist_result=False)
-def fan_out(spec: EvalSpec, pending_file: str, paths: dict[str, str]) -> None:
+def fan_out(spec: EvalSpec, pending_file: str, paths: dict[str, str], key: str) -> None:
     # the episodes travel in a file: flow parameters go to the Prefect API, which refuses large ones (HTTP 422)
     pending = json.loads(Path(pending_file).read_text())
     bar = tqdm(total=sum(len(rows) for _, _, rows in pending), desc="episodes", mininterval=5)
-    futures = {run_episodes_task.submit(spec, m, rows): (m, s) for m, s, rows in pending}
+    futures = {run_episodes_task.submit(spec, m, rows, key): (m, s) for m, s, rows in pending}
     for fut in as_completed(list(futures)):
         m, s = futures[fut]
         recs = fut.result()
@@ -131,7 +170,7 @@ def fan_out(spec: EvalSpec, pending_file: str, paths: dict[str, str]) -> None:
     bar.close()
 
 
-def make_task_runner(kind: str, workers: int):
+def make_task_runner(kind: str, workers: int, dask_address: str | None = None):
     if kind == "processes":
         return ProcessPoolTaskRunner(max_workers=workers)
     if kind == "threads":
@@ -141,38 +180,44 @@ def make_task_runner(kind: str, workers: int):
             from prefect_dask import DaskTaskRunner
         except ImportError:
             raise RuntimeError("evaluation.task_runner 'dask' needs `pip install prefect-dask`") from None
+        if dask_address:  # an existing cluster takes the work (its workers need this package and the models)
+            return DaskTaskRunner(address=dask_address)
         return DaskTaskRunner(cluster_kwargs={"n_workers": workers, "threads_per_worker": 1})
     return None  # sequential
 
 
 def run_jobs(jobs: list[tuple[str, str]], episodes: dict[str, list[dict]], spec: EvalSpec, records_dir: str | Path,
-             chunk_size: int = 4, task_runner: str = "processes", workers: int = 2) -> dict[tuple[str, str], Path]:
+             chunk_size: int = 4, task_runner: str = "processes", workers: int = 2,
+             dask_address: str | None = None) -> dict[tuple[str, str], Path]:
     """Evaluate each (method, split) job; returns the records file of each."""
     records_dir = Path(records_dir)
+    key = run_key(spec)
     paths, pending = {}, []
     for method, split in jobs:
         path = records_dir / method / f"{split}.jsonl"
         path.parent.mkdir(parents=True, exist_ok=True)
         paths[(method, split)] = path
+        dropped = _finalise(path, episodes[split], key)
+        if dropped:
+            print(f"{path}: {dropped} records of another run (models, params or episodes changed) dropped; redoing them")
         done = {r["episode_id"] for r in read_records(path)}
-        _finalise(path, [r["episode_id"] for r in episodes[split]])  # drop a cut-off last line
         todo = [r for r in episodes[split] if r["episode_id"] not in done]
         for i in range(0, len(todo), chunk_size):
             pending.append((method, split, todo[i:i + chunk_size]))
-    runner = make_task_runner(task_runner, workers)
+    runner = make_task_runner(task_runner, workers, dask_address)
     if runner is None:
         bar = tqdm(total=sum(len(rows) for _, _, rows in pending), desc="episodes", mininterval=5)
         for method, split, rows in pending:
-            _append(paths[(method, split)], run_episodes(spec, method, rows))
+            _append(paths[(method, split)], run_episodes(spec, method, rows, key))
             bar.update(len(rows))
         bar.close()
     elif pending:
         pending_file = records_dir / ".pending.json"
         pending_file.write_text(json.dumps(pending))
         try:
-            fan_out.with_options(task_runner=runner)(spec, str(pending_file), {f"{m}/{s}": str(p) for (m, s), p in paths.items()})
+            fan_out.with_options(task_runner=runner)(spec, str(pending_file), {f"{m}/{s}": str(p) for (m, s), p in paths.items()}, key)
         finally:
             pending_file.unlink(missing_ok=True)
     for (method, split), path in paths.items():
-        _finalise(path, [r["episode_id"] for r in episodes[split]])
+        _finalise(path, episodes[split], key)
     return paths

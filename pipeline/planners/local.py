@@ -95,7 +95,8 @@ def train_local_planner(train: list[TrainExample], val: list[TrainExample], para
     out_dir = Path(out_dir)
     tokenizer = build_tokenizer([e.prompt + " " + e.target for e in train])
     config = GPT2Config(vocab_size=len(tokenizer), n_positions=params.max_length, n_layer=params.n_layer,
-                        n_head=params.n_head, n_embd=params.n_embd, bos_token_id=tokenizer.bos_token_id,
+                        n_head=params.n_head, n_embd=params.n_embd, resid_pdrop=params.dropout, embd_pdrop=params.dropout,
+                        attn_pdrop=params.dropout, bos_token_id=tokenizer.bos_token_id,
                         eos_token_id=tokenizer.eos_token_id, pad_token_id=tokenizer.pad_token_id)
     model = GPT2LMHeadModel(config)
     enc = lambda exs: Dataset.from_list([_encode(tokenizer, e, params.max_length) for e in exs])  # noqa: E731
@@ -130,26 +131,67 @@ def ground(action: Action, known: dict[int, str]) -> Action:
     return Action(action.verb, tuple((known.get(i, n), i) for n, i in action.args))
 
 
-class ArityLogitsProcessor(LogitsProcessor):
-    """No end-of-action before the verb has all its arguments (`putin` needs two `name(id)`).
+class GroundedActionLogitsProcessor(LogitsProcessor):
+    """Decoding restricted to well-formed actions over the objects the prompt shows.
 
-    Beam search sums log-probabilities, so it prefers short sequences; the policy trained here
-    put end-of-sequence after the first argument of `putin`/`putback` more often than not."""
+    An action is `verb name ( id ) [name ( id )]`: the first token is a verb or `done`, each argument
+    is a name from the prompt followed by an id the prompt gives that name, and end-of-action comes
+    only once the verb has all its arguments. The policy still chooses the verb and which object;
+    what it no longer has to learn is copying the id digits-token that follows a name in a 200-token
+    prompt, which a 0.5M-parameter model trained for minutes did not (measured: 0% of `putback`
+    and 5% of `putin` steps right on validation before this, see reports/planner_train.json).
+    Beam search sums log-probabilities and so prefers short sequences; without the arity rule it put
+    end-of-sequence after the first argument of `putin` more often than not.
+    """
 
-    def __init__(self, tokenizer, prompt_len: int):
+    def __init__(self, tokenizer, prompts: list[list[int]], prompt_len: int, visible: list[set[int]] | None = None):
+        vocab = tokenizer.get_vocab()
+        self.id_of = {i: int(t) for t, i in vocab.items() if t.isdigit()}
         self.eos = tokenizer.eos_token_id
-        self.close = tokenizer.convert_tokens_to_ids(")")
-        self.verbs = {tokenizer.convert_tokens_to_ids(v.lower()): n for v, n in ARITY.items()}
+        self.open, self.close = vocab["("], vocab[")"]
+        # in the prompt an id may be closed by `)[` or `)]` (the pre-tokenizer keeps punctuation runs together)
+        self.closers = {i for t, i in vocab.items() if t.startswith(")")}
+        self.arity = {vocab[v.lower()]: n for v, n in ARITY.items() if v.lower() in vocab}
+        self.first = sorted(set(self.arity) | ({vocab[DONE_TEXT]} if DONE_TEXT in vocab else set()))
+        self.done = vocab.get(DONE_TEXT)
         self.prompt_len = prompt_len
+        # per prompt: name token -> id tokens (only ids the agent can see now, when `visible` is given:
+        # the goal names its targets by id wherever they are, and the expert walks to a room first)
+        self.objects = [self._objects(p, visible[k] if visible else None) for k, p in enumerate(prompts)]
+
+    def _objects(self, ids: list[int], visible: set[int] | None) -> dict[int, list[int]]:
+        out: dict[int, set[int]] = {}
+        for i in range(len(ids) - 3):
+            if ids[i + 1] == self.open and ids[i + 3] in self.closers and ids[i] not in self.closers and ids[i] != self.open:
+                if visible is None or self.id_of.get(ids[i + 2]) in visible:
+                    out.setdefault(ids[i], set()).add(ids[i + 2])
+        return {k: sorted(v) for k, v in out.items()}
+
+    def allowed(self, gen: list[int], objects: dict[int, list[int]]) -> list[int]:
+        """Tokens that may come next after the generated tokens `gen`."""
+        if not gen:
+            return self.first
+        if gen[0] == self.done or gen[0] not in self.arity:
+            return [self.eos]
+        rest = gen[1:]
+        if rest and rest[-1] == self.eos:
+            return [self.eos]
+        k = len(rest) % 4  # an argument is 4 tokens: name ( id )
+        if k == 0:  # between arguments
+            return [self.eos] if len(rest) // 4 >= self.arity[gen[0]] else (list(objects) or [self.eos])
+        if k == 1:
+            return [self.open]
+        if k == 2:
+            return objects.get(rest[-2], [self.eos])
+        return [self.close]
 
     def __call__(self, input_ids: torch.LongTensor, scores: torch.FloatTensor) -> torch.FloatTensor:
-        gen = input_ids[:, self.prompt_len:]
-        if gen.shape[1] == 0:
-            return scores
-        need = torch.tensor([self.verbs.get(int(v), 0) for v in gen[:, 0]], device=scores.device)
-        have = (gen == self.close).sum(dim=1)
-        scores[have < need, self.eos] = float("-inf")
-        return scores
+        per_prompt = max(1, input_ids.shape[0] // len(self.objects))  # beams of one prompt are adjacent
+        mask = torch.full_like(scores, float("-inf"))
+        for row in range(input_ids.shape[0]):
+            gen = input_ids[row, self.prompt_len:].tolist()
+            mask[row, self.allowed(gen, self.objects[min(row // per_prompt, len(self.objects) - 1)])] = 0.0
+        return scores + mask
 
 
 def _rejected_actions(ctx: PlannerContext) -> set[str]:
@@ -188,7 +230,7 @@ class LocalPlanner:
         self.usage = PlannerUsage()
         self._beams = lru_cache(maxsize=4096)(self._beam_search)
 
-    def _beam_search(self, prompt: str, k: int) -> tuple[tuple[str, float], ...]:
+    def _beam_search(self, prompt: str, k: int, visible: frozenset[int]) -> tuple[tuple[str, float], ...]:
         ids = self.tokenizer(prompt, add_special_tokens=False, return_tensors="pt")["input_ids"]
         limit = self.model.config.n_positions - self.max_new_tokens
         ids = ids[:, -limit:]
@@ -196,7 +238,7 @@ class LocalPlanner:
             out = self.model.generate(ids, attention_mask=torch.ones_like(ids), max_new_tokens=self.max_new_tokens,
                                       num_beams=k, num_return_sequences=k, do_sample=False, length_penalty=0.0,
                                       early_stopping=True, output_scores=True, return_dict_in_generate=True,
-                                      logits_processor=LogitsProcessorList([ArityLogitsProcessor(self.tokenizer, ids.shape[1])]),
+                                      logits_processor=LogitsProcessorList([GroundedActionLogitsProcessor(self.tokenizer, ids.tolist(), ids.shape[1], [set(visible)])]),
                                       eos_token_id=self.tokenizer.eos_token_id, pad_token_id=self.tokenizer.pad_token_id)
         n_in = ids.shape[1]
         result = []
@@ -209,9 +251,9 @@ class LocalPlanner:
         rejected = _rejected_actions(ctx)
         k = 2 * max(n, self.num_beams) + len(rejected)  # grounding merges beams that differ only in a name
         start = time.perf_counter()
-        beams = self._beams(prompt_text(ctx), k)
-        self.usage.add(0, 0, time.perf_counter() - start)
         known = ctx.observation.known()
+        beams = self._beams(prompt_text(ctx), k, frozenset(known))
+        self.usage.add(0, 0, time.perf_counter() - start)
         out, seen = [], set()
         for text, logprob in beams:
             if text == DONE_TEXT:  # the policy says the task is finished
@@ -245,7 +287,7 @@ class LocalPlanner:
         start = time.perf_counter()
         with torch.no_grad():
             out = self.model.generate(ids, attention_mask=mask, max_new_tokens=self.max_new_tokens, do_sample=False,
-                                      logits_processor=LogitsProcessorList([ArityLogitsProcessor(self.tokenizer, width)]),
+                                      logits_processor=LogitsProcessorList([GroundedActionLogitsProcessor(self.tokenizer, enc, width, [set(c.observation.known()) for c in ctxs])]),
                                       eos_token_id=self.tokenizer.eos_token_id, pad_token_id=pad)
         self.usage.add(0, 0, time.perf_counter() - start)
         result = []

@@ -70,7 +70,7 @@ _EXAMPLE_STATE = (
     "  dishwasher(950): CLOSED, OFF\n"
     "  microwave(997): CLOSED, OFF"
 )
-_EXAMPLE_GOAL = "put 1 plate inside the dishwasher, turn on the microwave"
+_EXAMPLE_GOAL = "put 1 plate inside the dishwasher(950), turn on the microwave(997)"
 _EXAMPLE_SUBTASKS = ("put plate inside the dishwasher", "turn on the microwave")
 _EXAMPLE_PLAN = (
     ("put plate inside the dishwasher", (
@@ -338,7 +338,7 @@ ALLOWED LIST.
 
 
 def function_name(goal_text: str) -> str:
-    name = re.sub(r"[^a-z0-9]+", "_", goal_text.lower()).strip("_")
+    name = re.sub(r"[^a-z0-9]+", "_", re.sub(r"\(\d+\)", "", goal_text).lower()).strip("_")  # ids are no part of a name
     return (name or "task")[:80]
 
 

@@ -13,18 +13,22 @@ from pipeline.reports.paper import NAMES, SPLIT_NAMES, SPLITS  # noqa: E402
 
 
 def plot_sr_vs_tau(curve: pd.DataFrame, path: str | Path) -> None:
-    fig, ax = plt.subplots(figsize=(5, 3.4))
+    """SR against tau on validation and, beside it, goal progress (the tune stage's tie-break)."""
+    panels = [("sr", "SR on validation (%)")] + ([("goal_progress", "goal conditions reached (%)")]
+                                                 if "goal_progress" in curve and curve["goal_progress"].notna().any() else [])
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.4), squeeze=False)
     if "method" not in curve:
         curve = curve.assign(method="ddcg")
-    for (method, beta), g in curve.groupby(["method", "beta"]):
-        g = g.sort_values("tau")
-        label = f"DDCG, beta={beta:g}" if method == "ddcg" else f"{method.upper()} (threshold)"
-        ax.plot(g["tau"], g["sr"], marker="o", ls="-" if method == "ddcg" else "--", label=label)
-    ax.set_xlabel("tau (C_Q threshold; DGAP: its score threshold)")
-    ax.set_ylabel("SR on validation (%)")
-    ax.set_title("DDCG: success rate against tau")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    for ax, (col, ylabel) in zip(axes[0], panels):
+        for (method, beta), g in curve.groupby(["method", "beta"]):
+            g = g.sort_values("tau")
+            label = f"DDCG, beta={beta:g}" if method == "ddcg" else f"{method.upper()} (threshold)"
+            ax.plot(g["tau"], g[col], marker="o", ls="-" if method == "ddcg" else "--", label=label)
+        ax.set_xlabel("tau (C_Q threshold; DGAP: its score threshold)")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0][0].set_title("DDCG: success rate against tau")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

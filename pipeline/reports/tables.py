@@ -22,11 +22,14 @@ def summarize(records: list[dict]) -> dict:
     for r in records:
         failures.update(r.get("failures_by_error_type", {}))
     mean = lambda k: sum(r.get(k, 0) for r in records) / n  # noqa: E731
+    asked = sum(sum(r.get("goal_counts", [])) for r in records)
     return {
         "episodes": n,
         "sr": 100.0 * sum(bool(r["success"]) for r in records) / n,
         "exec_step": 100.0 * sum(r["n_executed"] for r in records) / sent if sent else None,
         "exec_episode": 100.0 * sum(not r["any_failure"] for r in records) / n,
+        # goal-condition recall: share of the goals' object placements/states reached (partial credit; SR's tie-break)
+        "goal_progress": 100.0 * sum(sum(r.get("goal_progress", [])) for r in records) / asked if asked else None,
         "mean_steps": mean("steps"), "actions_sent": mean("n_sent"), "planner_calls": mean("planner_calls"),
         "tokens": mean("tokens_in") + mean("tokens_out"), "critic_calls": mean("critic_calls"),
         "rejected_cf": mean("rejected_cf"), "rejected_cq": mean("rejected_cq"), "fallbacks": mean("fallbacks"),
@@ -64,6 +67,7 @@ def _table(summary: pd.DataFrame, methods: list[str], paper: dict, provenance: s
             e, sr = (ours["exec_step"], ours["sr"]) if ours is not None else (None, None)
             cells += [_fmt(e), _fmt(sr), _fmt(p_exec), _fmt(p_sr)]
             row.update({f"{s}_exec_step": e, f"{s}_sr": sr, f"{s}_exec_episode": ours["exec_episode"] if ours is not None else None,
+                        f"{s}_goal_progress": ours.get("goal_progress") if ours is not None else None,
                         f"{s}_episodes": ours["episodes"] if ours is not None else 0, f"{s}_paper_exec": p_exec, f"{s}_paper_sr": p_sr})
         name = NAMES.get(m, m) + (f" (paper: {PAPER_NAMES[m]})" if m in PAPER_NAMES else "")
         md.append(f"| {name} | " + " | ".join(cells) + " |")

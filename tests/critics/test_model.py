@@ -35,7 +35,7 @@ def test_meta_records_rendering_and_training(trained):
     assert trained["metas"]["feasibility"]["train_rows"] == len(train)
     assert trained["metas"]["dgap"]["train_rows"] == len(train)
     assert trained["metas"]["quality"]["train_rows"] == int((train.feasible == 1).sum())  # C_Q: feasible rows only
-    assert json.loads((trained["cf"] / "config.json").read_text())["problem_type"] == "multi_label_classification"  # BCE
+    assert trained["metas"]["feasibility"]["loss"] == "bce" and trained["metas"]["quality"]["loss"] == "mse"
 
 
 def test_feasibility_beats_majority(report, trained):
@@ -71,8 +71,14 @@ def test_pair_encoding_keeps_the_action(trained):
     text = "goal: x | see: " + " ".join(f"cup({i})" for i in range(200)) + " || action: grab plate(7)"
     state, action = split_state_action(text)
     assert action == "action: grab plate 7" and state.startswith("goal: x | see: cup 0 cup 1 ")
-    ids = encode(tok, [text], 48)["input_ids"][0]
+    enc = encode(tok, [text], 48)
+    ids, mask = enc["input_ids"][0], enc["candidate_mask"][0]
     assert len(ids) == 48 and tok.decode(ids).endswith("action : grab plate 7 [SEP]")
+    assert tok.decode([t for t, m in zip(ids, mask) if m]) == "action : grab plate 7"  # the pooled tokens
+    batch = encode(tok, [text, "goal: y || action: walk cup(3)"], 48, return_tensors="pt")
+    assert batch["input_ids"].shape == batch["candidate_mask"].shape == (2, 48)
+    assert batch["candidate_mask"][1].sum() == len(tok.tokenize("action: walk cup 3"))
+    assert sum(encode(tok, ["no separator here"], 48)["candidate_mask"][0]) == len(tok.tokenize("no separator here"))  # all text tokens
     # raw planner text that is not an action keeps its parentheses
     assert split_state_action("s || action: grab ((cup")[1] == "action: grab ((cup"
 

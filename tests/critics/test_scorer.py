@@ -116,6 +116,27 @@ def test_corrupt_weights(trained, tmp_path, damage):
         load_critic(d)
 
 
+def test_missing_or_corrupt_head(trained, tmp_path):
+    from pipeline.critics.model import HEAD_FILE
+
+    d = _copy(trained["cf"], tmp_path)
+    (d / HEAD_FILE).write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00{}")
+    with pytest.raises(CriticLoadError, match=HEAD_FILE):
+        load_critic(d)
+    (d / HEAD_FILE).unlink()
+    with pytest.raises(FileNotFoundError, match=HEAD_FILE):
+        load_critic(d)
+
+
+def test_architecture_mismatch(trained, tmp_path):
+    d = _copy(trained["cf"], tmp_path)
+    meta = json.loads((d / META_FILE).read_text())
+    del meta["architecture"]  # e.g. a checkpoint from before candidate pooling
+    (d / META_FILE).write_text(json.dumps(meta))
+    with pytest.raises(CriticLoadError, match="architecture"):
+        load_critic(d)
+
+
 def test_corrupt_config(trained, tmp_path):
     d = _copy(trained["cf"], tmp_path)
     (d / "config.json").write_text("{")

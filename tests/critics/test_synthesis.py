@@ -27,7 +27,7 @@ def test_parts_and_ranges(data):
     assert (df[df.kind == "hard_negative"].score < 3).all() and (df[df.kind == "hard_negative"].feasible == 0).all()
     sub = df[df.kind == "suboptimal"]
     assert ((sub.score >= 3) & (sub.score <= 9)).all() and (sub.feasible == 1).all()
-    assert stats.rows_by_kind["expert"] == 2 * 4 + 2 + 4
+    assert stats.rows_by_kind["expert"] == (1 + 2 + 2 * 4) + (1 + 4)  # every (state, expert action): walk to the kitchen, open, 4 per plate
 
 
 def test_every_perturbation_kind_is_rejected_by_the_simulator():

@@ -36,7 +36,7 @@ def test_goal_round_trip_and_text():
     assert Goal.from_json(g.to_json()) == g
     assert [Predicate.from_key(k) for k in g.keys()] == list(g.predicates)
     assert g.keys()[0] == "INSIDE(plate, dishwasher.150) >= 2"
-    assert g.text() == "put 2 plate inside the dishwasher, close the freezer, turn on the microwave, put 1 cup on the kitchen counter"
+    assert g.text() == "put 2 plate inside the dishwasher(150), close the freezer(306), turn on the microwave(297), put 1 cup on the kitchen_counter(204)"
 
 
 def test_observation_partial_view(env):

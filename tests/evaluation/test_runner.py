@@ -67,3 +67,44 @@ def test_threads_task_runner_through_prefect(tmp_path, episodes, fake_components
     with prefect_test_harness():
         paths = run_jobs([("lid", "test")], episodes, SPEC, tmp_path, task_runner="threads", workers=2, chunk_size=1)
     assert len(read_records(paths[("lid", "test")])) == 3
+
+
+def test_dask_task_runner_on_a_local_cluster(tmp_path, episodes, fake_components):
+    """`evaluation.task_runner: dask` with `dask_address`: a cluster started here takes the episodes
+    (in-process workers, so the fake planner patched into this process is the one they run)."""
+    from distributed import LocalCluster
+    from prefect.testing.utilities import prefect_test_harness
+
+    expected = read_records(run_jobs([("lid", "test")], episodes, SPEC, tmp_path / "seq", task_runner="sequential")[("lid", "test")])
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster, prefect_test_harness():
+        paths = run_jobs([("lid", "test")], episodes, SPEC, tmp_path / "dask", task_runner="dask",
+                         dask_address=cluster.scheduler_address, chunk_size=1)
+    got = read_records(paths[("lid", "test")])
+    assert [strip_times(r) for r in got] == [strip_times(r) for r in expected]
+
+
+def test_records_of_another_run_are_redone_not_resumed(tmp_path, episodes, fake_components):
+    import dataclasses
+
+    first = read_records(run_jobs([("lid", "test")], episodes, SPEC, tmp_path, task_runner="sequential")[("lid", "test")])
+    assert {r["run_key"] for r in first} == {runner.run_key(SPEC)}
+    other = dataclasses.replace(SPEC, tau=5.0)  # e.g. tune chose another tau
+    again = read_records(run_jobs([("lid", "test")], episodes, other, tmp_path, task_runner="sequential")[("lid", "test")])
+    assert len(again) == 3 and {r["run_key"] for r in again} == {runner.run_key(other)} != {runner.run_key(SPEC)}
+    # a rebuilt episode under the same id is redone too
+    changed = {"test": [dict(episodes["test"][0], seed=99), *episodes["test"][1:]]}
+    redo = read_records(run_jobs([("lid", "test")], changed, other, tmp_path, task_runner="sequential")[("lid", "test")])
+    assert [r["episode_hash"] for r in redo] == [runner.episode_hash(r) for r in changed["test"]]
+
+
+def test_run_key_follows_checkpoint_bytes_not_episode_counts(tmp_path):
+    import dataclasses
+
+    d = tmp_path / "planner"
+    d.mkdir()
+    (d / "model.safetensors").write_bytes(b"one")
+    spec = dataclasses.replace(SPEC, planner_dir=str(d))
+    key = runner.run_key(spec)
+    assert runner.run_key(dataclasses.replace(spec, evaluation={**spec.evaluation, "episodes_per_split": 5, "workers": 4})) == key
+    (d / "model.safetensors").write_bytes(b"two")  # a retrained model at the same path
+    assert runner.run_key(spec) != key

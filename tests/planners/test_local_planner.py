@@ -24,7 +24,7 @@ def test_demonstrations_cover_every_step_and_done():
     ep = kitchen_episode(1)
     ex = demonstrations([ep])
     assert len(ex) == len(ep.expert_plan) + 1
-    assert ex[0].target == "walk microwave(297)" and ex[-1].target == "done"
+    assert ex[0].target == "walk dining_room(201)" and ex[-1].target == "done"
 
 
 def test_detokenize_joins_ids():
@@ -85,3 +85,32 @@ def test_checkpoint_errors(trained, tmp_path):
     (other / "planner_meta.json").write_text(json.dumps({"rendering": "some-other-v0"}))
     with pytest.raises(RenderingMismatch):
         LocalPlanner(other)
+
+
+def test_grounded_decoding_copies_objects_from_the_prompt():
+    from pipeline.planners.local import GroundedActionLogitsProcessor
+
+    tok = build_tokenizer(["grab fork(431) putback fork(431) table(12) walk kitchen(5) done see: fork(433)[on table(12)]"])
+    t = lambda s: tok(s, add_special_tokens=False)["input_ids"]  # noqa: E731
+    prompt = t("room: kitchen(5) | see: fork(431) table(12) fork(433)[on table(12)] | history: none =>")  # `)[` closes too
+    proc = GroundedActionLogitsProcessor(tok, [prompt], len(prompt))
+    objects = proc.objects[0]
+    name = lambda w: tok.convert_tokens_to_ids(w)  # noqa: E731
+    assert set(proc.allowed([], objects)) == set(t("grab putback walk done"))  # a verb or done first
+    assert proc.allowed(t("done"), objects) == [tok.eos_token_id]
+    assert set(proc.allowed(t("grab"), objects)) == {name("kitchen"), name("fork"), name("table")}
+    assert proc.allowed(t("grab fork"), objects) == t("(")
+    assert proc.allowed(t("grab fork ("), objects) == sorted(t("431 433"))  # only ids the prompt gives a fork
+    assert proc.allowed(t("grab fork ( 433"), objects) == t(")")
+    assert proc.allowed(t("grab fork ( 433 )"), objects) == [tok.eos_token_id]  # grab has its one argument
+    assert name("table") in proc.allowed(t("putback fork ( 431 )"), objects)  # putback needs a second
+    # with the ids the agent can see given, other ids the prompt names (a goal target elsewhere) are not offered
+    seen = GroundedActionLogitsProcessor(tok, [prompt], len(prompt), [{5, 431, 12}])
+    assert seen.allowed(t("grab fork ("), seen.objects[0]) == t("431")
+    # the mask keeps only those tokens
+    import torch
+
+    scores = torch.zeros((2, len(tok)))
+    ids = torch.tensor([prompt + t("grab fork ("), prompt + t("grab fork (")])
+    out = proc(ids, scores)
+    assert torch.isfinite(out[0]).nonzero().flatten().tolist() == sorted(t("431 433"))

@@ -22,6 +22,13 @@ def test_summarize_hand_computed():
     assert s["exec_episode"] == 50.0  # one of two episodes had no failed action
     assert s["planner_calls"] == 6.0
     assert s["failures_by_error_type"] == {"afford": 1, "missing": 2}
+    assert s["goal_progress"] is None  # records without goal counts (older runs)
+
+
+def test_goal_progress_pools_goal_conditions():
+    a = {**rec("a", True, 4, 4), "goal_progress": [2, 1], "goal_counts": [2, 1]}
+    b = {**rec("b", False, 6, 3), "goal_progress": [1, 0, 0], "goal_counts": [2, 1, 1]}
+    assert summarize([a, b])["goal_progress"] == 100.0 * 4 / 7
 
 
 def test_tables_and_plots_written(tmp_path):
@@ -35,4 +42,5 @@ def test_tables_and_plots_written(tmp_path):
     assert failures_table(RECORDS).loc["lid", "missing"] == 5
     plot_sr_by_method(summary, tmp_path / "a.png")
     plot_sr_vs_tau(pd.DataFrame({"tau": [5, 7], "beta": [1, 1], "sr": [10, 20]}), tmp_path / "b.png")
-    assert (tmp_path / "a.png").stat().st_size > 1000 and (tmp_path / "b.png").stat().st_size > 1000
+    plot_sr_vs_tau(pd.DataFrame({"tau": [5, 7], "beta": [1, 1], "sr": [0, 0], "goal_progress": [20.0, 35.0]}), tmp_path / "c.png")
+    assert all((tmp_path / f).stat().st_size > 1000 for f in ("a.png", "b.png", "c.png"))
