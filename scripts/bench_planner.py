@@ -1,4 +1,9 @@
-"""Local planner speed: proposals/s single (greedy, beam) and batched, written to reports/planner_speed.json.
+"""Local planner speed and next-action accuracy, written to reports/planner_speed.json.
+
+Speed: proposals/s single (greedy, beam) and batched. Accuracy: on the expert steps of the first
+`--accuracy-episodes` episodes of validation and each test split, how often the greedy proposal is
+the expert's action (`top1`) and how often the expert's action is among the 4 beam candidates that
+DDCG's critics choose from (`in_top4`), with top-1 per expert verb.
 
 Usage: python scripts/bench_planner.py [--model models/planner] [--episodes data/episodes/validation.parquet]"""
 from __future__ import annotations
@@ -17,6 +22,7 @@ from pipeline.planners.base import PlannerContext  # noqa: E402
 from pipeline.planners.local import LocalPlanner  # noqa: E402
 from pipeline.tasks.replay import expert_steps  # noqa: E402
 from pipeline.tasks.splits import load_split  # noqa: E402
+from pipeline.text import short_action  # noqa: E402
 
 
 def contexts(path: str, n: int) -> list[PlannerContext]:
@@ -27,6 +33,22 @@ def contexts(path: str, n: int) -> list[PlannerContext]:
             if len(out) >= n:
                 return out
     return out
+
+
+def next_action_accuracy(planner: LocalPlanner, path: Path, n_episodes: int) -> dict:
+    ctxs, targets = [], []
+    for ep in load_split(path)[:n_episodes]:
+        for step in expert_steps(ep):
+            ctxs.append(PlannerContext(ep.goal, ep.goal_text, step.observation, step.history, [], ep.goal_classes()))
+            targets.append(short_action(step.action) if step.action else "done")
+    greedy = [c.text for i in range(0, len(ctxs), 16) for c in planner.propose_batch(ctxs[i:i + 16])]
+    top4 = [[c.text for c in planner.propose(ctx, 4)] for ctx in ctxs]
+    by_verb: dict[str, list[int]] = {}
+    for g, t in zip(greedy, targets):
+        by_verb.setdefault(t.split()[0], []).append(int(g == t))
+    return {"steps": len(targets), "top1": round(sum(g == t for g, t in zip(greedy, targets)) / len(targets), 3),
+            "in_top4": round(sum(t in c for c, t in zip(top4, targets)) / len(targets), 3),
+            "top1_by_verb": {v: {"top1": round(sum(x) / len(x), 3), "n": len(x)} for v, x in sorted(by_verb.items())}}
 
 
 def rate(fn, items) -> float:
@@ -41,6 +63,7 @@ def main() -> None:
     ap.add_argument("--episodes", default="data/episodes/validation.parquet")
     ap.add_argument("--n", type=int, default=64)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--accuracy-episodes", type=int, default=30)
     ap.add_argument("--out", default="reports/planner_speed.json")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -53,6 +76,9 @@ def main() -> None:
         "beam4_single_per_s": round(rate(lambda cs: [p4.propose(c, 4) for c in cs], ctxs), 1),
         "greedy_batched16_per_s": round(rate(lambda cs: [pb.propose_batch(cs[i:i + 16]) for i in range(0, len(cs), 16)], ctxs), 1),
     }
+    split_dir = Path(args.episodes).parent
+    out["next_action"] = {s: next_action_accuracy(fresh(), split_dir / f"{s}.parquet", args.accuracy_episodes)
+                          for s in ("validation", "in_distribution", "novel_scenes", "novel_tasks")}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(json.dumps(out, indent=2))
