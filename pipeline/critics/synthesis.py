@@ -122,6 +122,10 @@ def perturbations(env: VirtualHomeEnv, obs: Observation, expert: Action, rng: ra
         if len(obs2.holding) == 2 and rest:
             i = rng.choice(rest)
             out.append(("grab_hands_full", short_action(Action("GRAB", ((obs2.known()[i], i),))), branch))
+    # grab what the hand already holds (the simulator: "satisfied"); the local policy proposes it often
+    if held:
+        h = rng.choice(held)
+        out.append(("grab_held", short_action(Action("GRAB", ((names[h], h),))), None))
     # put without holding
     if target is not None and expert.verb in ("PUTIN", "PUTBACK", "WALK", "OPEN", "GRAB"):
         not_held = [i for i in grabbable if i not in held]
