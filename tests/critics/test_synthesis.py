@@ -50,7 +50,7 @@ def test_every_perturbation_kind_is_rejected_by_the_simulator():
                 if kind != "grab_hands_full":  # judged in a branch where both hands were filled first
                     assert not step.env.simulate(text)[0].executed, (kind, text)
                     assert step.env.state is not None
-    assert {"grab_far", "grab_hands_full", "putin_not_holding", "putback_not_holding", "unknown_id", "not_visible",
+    assert {"grab_far", "grab_hands_full", "grab_held", "putin_not_holding", "putback_not_holding", "unknown_id", "not_visible",
             "malformed", "close_closed", "open_open", "putin_closed"} <= seen, seen
 
 
