@@ -137,9 +137,10 @@ class GroundedActionLogitsProcessor(LogitsProcessor):
     An action is `verb name ( id ) [name ( id )]`: the first token is a verb or `done`, each argument
     is a name from the prompt followed by an id the prompt gives that name, and end-of-action comes
     only once the verb has all its arguments. The policy still chooses the verb and which object;
-    what it no longer has to learn is copying the id digits-token that follows a name in a 200-token
-    prompt, which a 0.5M-parameter model trained for minutes did not (measured: 0% of `putback`
-    and 5% of `putin` steps right on validation before this, see reports/planner_train.json).
+    what it no longer has to learn is copying the id token that follows a name in a 200-token prompt
+    (held-out apartments have ids never seen in training). Measured on validation with the checkpoint
+    of the previous rendering: next-action top-1 0.33 -> 0.36 from this alone, so most errors were in
+    the choice of verb and object, not in the id.
     Beam search sums log-probabilities and so prefers short sequences; without the arity rule it put
     end-of-sequence after the first argument of `putin` more often than not.
     """
