@@ -7,18 +7,23 @@ from collections.abc import Sequence
 
 from pipeline.env.actions import Action
 from pipeline.env.observation import Observation
+from pipeline.env.parser import ActionParseError, parse_action
 
 RENDERING_VERSION = "ddcg-text-v4"  # v4: goal targets named with their ids
+# What the critics read: the state text above plus the candidate's arguments as the agent sees them now.
+CRITIC_RENDERING_VERSION = RENDERING_VERSION + "+candidate-now-v1"
 HISTORY_SHOWN = 4  # recent executed actions kept in the text
+ACTION_SEP = " || action: "  # between the state and the candidate in a critic input
+NOW_SEP = " | now: "  # between the candidate and its arguments as seen now
 
 
 class RenderingMismatch(ValueError):
     pass
 
 
-def check_rendering(found: str | None, where: str) -> None:
-    if found != RENDERING_VERSION:
-        raise RenderingMismatch(f"{where} was trained on text rendering {found!r}, this code renders {RENDERING_VERSION!r}")
+def check_rendering(found: str | None, where: str, expected: str = RENDERING_VERSION) -> None:
+    if found != expected:
+        raise RenderingMismatch(f"{where} was trained on text rendering {found!r}, this code renders {expected!r}")
 
 
 def _relevant(obs: Observation, goal_classes: set[str], action: Action | None) -> list:
@@ -53,7 +58,43 @@ def short_action(action: Action) -> str:
     return " ".join([action.verb.lower()] + [f"{n}({i})" for n, i in action.args])
 
 
+def candidate_now(obs: Observation, action_text: str) -> str:
+    """Each argument of the candidate as the agent sees it now: `cupboard(127)[open,near]`, `cup(5)[held]`,
+    `kitchen(11)[room]`, `cup(99)[unseen]`; "" when the text is not an action.
+
+    The same facts are in the state text, but finding the candidate's id among ~20 objects and reading its
+    tags is what the 3-layer critics failed at: C_F passed `open` on an open container (p 0.65-0.69, the
+    same as on a closed one) and `grab` of the held object, 910 of DDCG's 1343 failed test steps (measured).
+    Parsed from the text, so a synthesized row and an online candidate with the same text read the same."""
+    try:
+        act = parse_action(action_text)
+    except ActionParseError:
+        return ""
+    held = {i for _, i in obs.holding}
+    rooms = {i for _, i in obs.rooms}
+    seen = obs.by_id()
+    parts = []
+    for name, i in act.args:
+        if i in held:
+            tags = ["held"]
+        elif i in rooms:
+            tags = ["room", "here"] if i == obs.room[1] else ["room"]
+        elif i in seen:
+            tags = [s.lower() for s in seen[i].states] + (["near"] if i in obs.close else ["far"])
+        else:
+            tags = ["unseen"]
+        parts.append(f"{name}({i})[{','.join(tags)}]")
+    return " ".join(parts)
+
+
 def render_critic_input(goal_text: str, obs: Observation, history: Sequence[str], action_text: str,
                         goal_classes: set[str] | None = None, action: Action | None = None) -> str:
-    """Critic input: the state text, then the candidate (raw text if it did not parse)."""
-    return render_state(goal_text, obs, history, goal_classes, action) + " || action: " + action_text
+    """Critic input: the state text, then the candidate (raw text if it did not parse) and, for an
+    action, its arguments as seen now (`candidate_now`)."""
+    now = candidate_now(obs, action_text)
+    return render_state(goal_text, obs, history, goal_classes, action) + ACTION_SEP + action_text + (NOW_SEP + now if now else "")
+
+
+def candidate_text(critic_input: str) -> str:
+    """The candidate's action text back out of a `render_critic_input` text."""
+    return critic_input.partition(ACTION_SEP)[2].partition(NOW_SEP)[0]

@@ -35,7 +35,7 @@ import pandas as pd
 
 from pipeline.config import CriticTrainParams
 from pipeline.io import atomic_path
-from pipeline.text import RENDERING_VERSION
+from pipeline.text import ACTION_SEP, CRITIC_RENDERING_VERSION
 
 # Spinning OpenMP threads on a busy 2-core machine slowed training ~10x (measured); passive waits cost
 # nothing when cores are free. Only effective if torch is not imported yet (pipeline.orchestration sets it too).
@@ -47,7 +47,6 @@ CRITIC_KINDS = ("feasibility", "quality", "dgap")
 META_FILE = "critic_meta.json"
 HEAD_FILE = "critic_head.safetensors"
 ARCHITECTURE = "candidate-mean-pool-v1"  # how the output is read from the encoder; stored with checkpoints
-ACTION_SEP = " || action: "  # where render_critic_input puts the candidate
 INPUT_FORMAT = "state-action-pair/compact-ids-v1"  # how `encode` turns a text into tokens; stored with checkpoints
 _ID_RE = re.compile(r"\((\d+)\)")  # "cup(1002)" -> "cup 1002": "(", ")" are a WordPiece token each
 REQUIRED_COLUMNS = ("text", "feasible", "score", "kind", "perturbation")
@@ -314,7 +313,7 @@ def train_critic(kind: str, train_df: pd.DataFrame, val_df: pd.DataFrame, params
         meta = {
             "kind": kind,
             "output": "p_feasible" if kind == "feasibility" else "score",
-            "rendering_version": RENDERING_VERSION,
+            "rendering_version": CRITIC_RENDERING_VERSION,
             "input_format": INPUT_FORMAT,
             "architecture": ARCHITECTURE,
             "loss": "bce" if kind == "feasibility" else "mse",

@@ -15,7 +15,7 @@ import numpy as np
 
 from pipeline.critics.model import (ARCHITECTURE, CRITIC_KINDS, HEAD_FILE, INPUT_FORMAT, META_FILE,  # also sets
                                    CandidatePooledCritic, encode)  # OMP_WAIT_POLICY=PASSIVE
-from pipeline.text import RenderingMismatch, check_rendering
+from pipeline.text import CRITIC_RENDERING_VERSION, RenderingMismatch, check_rendering
 
 WEIGHT_FILES = ("model.safetensors", "pytorch_model.bin")
 
@@ -38,7 +38,7 @@ def read_meta(path: str | Path) -> dict:
         raise CriticLoadError(f"{meta_path}: not valid JSON ({e})") from None
     if not isinstance(meta, dict) or meta.get("kind") not in CRITIC_KINDS:
         raise CriticLoadError(f"{meta_path}: 'kind' must be one of {CRITIC_KINDS}, found {meta.get('kind') if isinstance(meta, dict) else meta!r}")
-    check_rendering(meta.get("rendering_version"), f"critic {d}")
+    check_rendering(meta.get("rendering_version"), f"critic {d}", CRITIC_RENDERING_VERSION)
     if meta.get("architecture") != ARCHITECTURE:
         raise CriticLoadError(f"{meta_path}: architecture {meta.get('architecture')!r}, this code reads {ARCHITECTURE!r} (retrain it)")
     if meta.get("input_format") != INPUT_FORMAT:

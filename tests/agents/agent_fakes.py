@@ -10,7 +10,7 @@ from pipeline.env import Goal, Predicate, parse_action, resources
 from pipeline.env.environment import GraphPatch
 from pipeline.planners.base import Candidate, PlannerUsage
 from pipeline.tasks.episode import Episode
-from pipeline.text import short_action
+from pipeline.text import candidate_text, short_action
 
 PLATE, COUNTER, MICROWAVE, KITCHEN = 2001, 230, 297, 201
 EXPERT = ["[WALK] <plate> (2001)", "[GRAB] <plate> (2001)", "[WALK] <microwave> (297)",
@@ -99,7 +99,7 @@ class TruthFeasibility:
         out = []
         for t in texts:
             self.texts.append(t)
-            action_text = t.split(" || action: ", 1)[1]
+            action_text = candidate_text(t)
             try:
                 out.append(1.0 if self.env.simulate(parse_action(action_text))[0].executed else 0.0)
             except Exception:
@@ -115,7 +115,7 @@ class TableQuality:
 
     def score(self, texts):
         self.calls += 1
-        return np.array([self.scores.get(t.split(" || action: ", 1)[1], self.default) for t in texts], dtype=float)
+        return np.array([self.scores.get(candidate_text(t), self.default) for t in texts], dtype=float)
 
 
 class FlakyPlanner(ScriptedPlanner):

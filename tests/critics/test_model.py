@@ -9,7 +9,7 @@ from pipeline.config import CriticTrainParams, parse_params
 from pipeline.critics.evaluation import evaluate_critics
 from pipeline.critics.model import (META_FILE, CriticDataError, critic_rows, encode, load_critic_data, sample_rows,
                                     split_state_action, train_feasibility_critic)
-from pipeline.text import RENDERING_VERSION
+from pipeline.text import CRITIC_RENDERING_VERSION
 from tests.critics.critic_fakes import synthetic_frame, trained_critics
 
 
@@ -27,7 +27,7 @@ def report(trained):
 def test_meta_records_rendering_and_training(trained):
     for kind, d in (("feasibility", trained["cf"]), ("quality", trained["cq"]), ("dgap", trained["dgap"])):
         meta = json.loads((d / META_FILE).read_text())
-        assert meta["kind"] == kind and meta["rendering_version"] == RENDERING_VERSION
+        assert meta["kind"] == kind and meta["rendering_version"] == CRITIC_RENDERING_VERSION
         assert meta["max_length"] == 96 and meta["backbone"] == str(trained["backbone"])
         assert meta["train_seconds"] > 0 and meta["val_metrics"]
         assert (d / "config.json").is_file() and (d / "tokenizer.json").is_file()

@@ -8,7 +8,7 @@ import pytest
 
 from pipeline.critics.model import META_FILE
 from pipeline.critics.scorer import CriticLoadError, FeasibilityScorer, QualityScorer, load_critic
-from pipeline.text import RenderingMismatch
+from pipeline.text import RENDERING_VERSION, RenderingMismatch
 from tests.critics.critic_fakes import trained_critics
 
 
@@ -154,6 +154,10 @@ def test_rendering_mismatch(trained, tmp_path):
     del meta["rendering_version"]
     (d / META_FILE).write_text(json.dumps(meta))
     with pytest.raises(RenderingMismatch):
+        load_critic(d)
+    meta["rendering_version"] = RENDERING_VERSION  # the planner's text, without the candidate's "now:" part
+    (d / META_FILE).write_text(json.dumps(meta))
+    with pytest.raises(RenderingMismatch, match="candidate-now"):
         load_critic(d)
 
 

@@ -1,0 +1,37 @@
+"""The critics' candidate annotation (`candidate_now`) reads the facts a precondition needs off the observation."""
+from pipeline.env.observation import ObjectView, Observation
+from pipeline.text import candidate_now, candidate_text, render_critic_input
+from pipeline.critics.model import split_state_action
+
+OBS = Observation(room=("kitchen", 11), rooms=(("kitchen", 11), ("bedroom", 12)),
+                  objects=(ObjectView(127, "cupboard", ("OPEN",)), ObjectView(128, "fridge", ("CLOSED",)),
+                           ObjectView(6, "cup")),
+                  holding=(("plate", 5),), close=frozenset({127}))
+
+
+def test_each_argument_tagged_as_seen_now():
+    assert candidate_now(OBS, "open cupboard(127)") == "cupboard(127)[open,near]"
+    assert candidate_now(OBS, "grab plate(5)") == "plate(5)[held]"
+    assert candidate_now(OBS, "putin plate(5) fridge(128)") == "plate(5)[held] fridge(128)[closed,far]"
+    assert candidate_now(OBS, "walk bedroom(12)") == "bedroom(12)[room]"
+    assert candidate_now(OBS, "walk kitchen(11)") == "kitchen(11)[room,here]"
+    assert candidate_now(OBS, "grab cup(99)") == "cup(99)[unseen]"
+    assert candidate_now(OBS, "grab cup(6)") == "cup(6)[far]"
+
+
+def test_text_that_is_not_an_action_gets_no_annotation():
+    assert candidate_now(OBS, "close cup") == ""  # no id and no observation to resolve it: unparsable
+    text = render_critic_input("goal: g", OBS, [], "__import__('os')")
+    assert text.endswith(" || action: __import__('os')")
+
+
+def test_annotation_is_inside_the_pooled_action_part():
+    text = render_critic_input("put 1 plate inside the fridge(128)", OBS, ["grab plate(5)"], "open cupboard(127)")
+    state, action = split_state_action(text)
+    assert action == "action: open cupboard 127 | now: cupboard 127[open,near]"
+    assert "now:" not in state
+
+
+def test_candidate_text_round_trip():
+    for action in ("open cupboard(127)", "close cup", "grab ((cup"):
+        assert candidate_text(render_critic_input("g", OBS, [], action)) == action
