@@ -56,7 +56,7 @@ planner:
   num_candidates: 4
 synthesis:
   seed: 0
-  negatives_per_state: 2
+  negatives_per_state: 3
   suboptimal_per_state: 2
   beam_candidates: 3
   max_train_states: 1200

@@ -98,7 +98,7 @@ class PlannerParams(Section):
 
 class SynthesisParams(Section):
     seed: int = 0
-    negatives_per_state: int = Field(2, ge=0)
+    negatives_per_state: int = Field(3, ge=0)
     suboptimal_per_state: int = Field(3, ge=0)
     beam_candidates: int = Field(4, ge=0)
     max_train_states: int = Field(3000, ge=1)

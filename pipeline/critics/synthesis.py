@@ -107,21 +107,27 @@ def perturbations(env: VirtualHomeEnv, obs: Observation, expert: Action, rng: ra
     if far_grab:
         i = rng.choice(far_grab)
         out.append(("grab_far", short_action(Action("GRAB", ((names[i], i),))), None))
-    # grab with both hands full: fill the hands in a simulated branch, then grab a third object
+    # both hands full: fill them in a simulated branch (or they are full now), then grab a third object, or
+    # open something within reach: opening needs a free hand too (49 of DDCG's failed test steps)
     close_grab = [i for i in grabbable if i in obs.close and i not in held]
-    if len(close_grab) >= 2 or (held and close_grab):
+    branch, obs2 = None, obs
+    if len(held) < 2 and (len(close_grab) >= 2 or (held and close_grab)):
         snap = env.state
         for i in close_grab:
             if len(env.observe().holding) >= 2:
                 break
             env.step(Action("GRAB", ((names[i], i),)))
-        branch = env.state
-        obs2 = env.observe()
-        rest = [i for i in _grabbable(env, obs2) if i not in {h for _, h in obs2.holding}]
+        branch, obs2 = env.state, env.observe()
         env.restore(snap)
-        if len(obs2.holding) == 2 and rest:
+    if len(obs2.holding) == 2:
+        rest = [i for i in _grabbable(env, obs2) if i not in {h for _, h in obs2.holding}]
+        if rest:
             i = rng.choice(rest)
             out.append(("grab_hands_full", short_action(Action("GRAB", ((obs2.known()[i], i),))), branch))
+        closed2 = [o for o in _with_props(env, obs2, "CAN_OPEN") if "CLOSED" in o.states and o.id in obs2.close]
+        if closed2:
+            c = rng.choice(closed2)
+            out.append(("open_hands_full", short_action(Action("OPEN", ((c.class_name, c.id),))), branch))
     # grab what the hand already holds (the simulator: "satisfied"); the local policy proposes it often
     if held:
         h = rng.choice(held)
@@ -139,6 +145,17 @@ def perturbations(env: VirtualHomeEnv, obs: Observation, expert: Action, rng: ra
         c = rng.choice(closed)
         h = rng.choice(held)
         out.append(("putin_closed", short_action(Action("PUTIN", ((names[h], h), (c.class_name, c.id)))), None))
+    # open or put onto something not within reach (the simulator: "not close to"; 270 of DDCG's failed test
+    # steps were `open` of a far container, and no other kind taught that `open` needs closeness)
+    far_closed = [o for o in closed if o.id in far]
+    if far_closed:
+        c = rng.choice(far_closed)
+        out.append(("open_far", short_action(Action("OPEN", ((c.class_name, c.id),))), None))
+    far_surfaces = [o for o in _with_props(env, obs, "SURFACES") if o.id in far]
+    if held and far_surfaces:
+        c = rng.choice(far_surfaces)
+        h = rng.choice(held)
+        out.append(("putback_far", short_action(Action("PUTBACK", ((names[h], h), (c.class_name, c.id)))), None))
     opened = [o for o in _with_props(env, obs, "CAN_OPEN") if "OPEN" in o.states]
     if opened:
         c = rng.choice(opened)
@@ -220,7 +237,7 @@ def other_actions(env: VirtualHomeEnv, obs: Observation) -> list[Action]:
 
 
 def synthesize(episodes: list[Episode], split: str, planner=None, *, seed: int = 0, max_states: int | None = None,
-               negatives_per_state: int = 2, suboptimal_per_state: int = 3, beam_candidates: int = 4,
+               negatives_per_state: int = 3, suboptimal_per_state: int = 3, beam_candidates: int = 4,
                similarity: SentenceSimilarity | None = None, progress: bool = True) -> tuple[pd.DataFrame, SynthesisStats]:
     """Critic rows for one split. `planner` (optional) supplies beam candidates for the suboptimal part."""
     from pipeline.planners.base import PlannerContext

@@ -47,11 +47,29 @@ def test_every_perturbation_kind_is_rejected_by_the_simulator():
                     seen.add(kind)
             for kind, text, judged in hard_negatives(step.env, step.observation, step.action, rng, 20):
                 assert judged is not None
-                if kind != "grab_hands_full":  # judged in a branch where both hands were filled first
+                if kind not in ("grab_hands_full", "open_hands_full"):  # judged in a branch where both hands were filled first
                     assert not step.env.simulate(text)[0].executed, (kind, text)
                     assert step.env.state is not None
     assert {"grab_far", "grab_hands_full", "grab_held", "putin_not_holding", "putback_not_holding", "unknown_id", "not_visible",
-            "malformed", "close_closed", "open_open", "putin_closed"} <= seen, seen
+            "malformed", "close_closed", "open_open", "putin_closed", "open_far", "putback_far"} <= seen, seen
+
+
+def test_open_with_both_hands_full_is_a_rejected_negative():
+    """Holding two plates beside the closed microwave: `open` is proposed as a negative and the simulator refuses it."""
+    import random
+    ep = kitchen_episode(2, "hands")
+    env, _ = ep.make_env()
+    for line in ["[WALK] <dining_room> (201)", "[WALK] <plate> (901)", "[GRAB] <plate> (901)", "[GRAB] <plate> (902)",
+                 "[WALK] <microwave> (297)"]:
+        assert env.step(parse_action(line)).executed, line
+    obs = env.observe()
+    assert len(obs.holding) == 2
+    perts = {kind: (text, branch) for kind, text, branch in
+             perturbations(env, obs, parse_action("[OPEN] <microwave> (297)"), random.Random(0))}
+    text, branch = perts["open_hands_full"]
+    assert text == "open microwave(297)" and branch is None  # the hands are full in the current state
+    result, _ = env.simulate(text)
+    assert not result.executed and "free hand" in result.message
 
 
 def test_suboptimal_rows_are_feasible_in_the_simulator(data):
