@@ -145,7 +145,7 @@ def perturbations(env: VirtualHomeEnv, obs: Observation, expert: Action, rng: ra
         c = rng.choice(closed)
         h = rng.choice(held)
         out.append(("putin_closed", short_action(Action("PUTIN", ((names[h], h), (c.class_name, c.id)))), None))
-    # open or put onto something not within reach (the simulator: "not close to"; 270 of DDCG's failed test
+    # open or put onto something not within reach (the simulator: "not close to"; 264 of DDCG's failed test
     # steps were `open` of a far container, and no other kind taught that `open` needs closeness)
     far_closed = [o for o in closed if o.id in far]
     if far_closed:
@@ -167,6 +167,10 @@ def perturbations(env: VirtualHomeEnv, obs: Observation, expert: Action, rng: ra
     if switched_on:
         c = rng.choice(switched_on)
         out.append(("switchon_on", short_action(Action("SWITCHON", ((c.class_name, c.id),))), None))
+    switched_off = [o for o in _with_props(env, obs, "HAS_SWITCH") if "OFF" in o.states]
+    if switched_off:  # 64 of DDCG's failed test steps
+        c = rng.choice(switched_off)
+        out.append(("switchoff_off", short_action(Action("SWITCHOFF", ((c.class_name, c.id),))), None))
     # ids that are not in the scene, or not in view
     verb = expert.verb if expert.args else "GRAB"
     bogus = max(n.id for n in env.state.get_nodes()) + rng.randint(1, 500)

@@ -51,7 +51,7 @@ def test_every_perturbation_kind_is_rejected_by_the_simulator():
                     assert not step.env.simulate(text)[0].executed, (kind, text)
                     assert step.env.state is not None
     assert {"grab_far", "grab_hands_full", "grab_held", "putin_not_holding", "putback_not_holding", "unknown_id", "not_visible",
-            "malformed", "close_closed", "open_open", "putin_closed", "open_far", "putback_far"} <= seen, seen
+            "malformed", "close_closed", "open_open", "putin_closed", "open_far", "putback_far", "switchoff_off"} <= seen, seen
 
 
 def test_open_with_both_hands_full_is_a_rejected_negative():
