@@ -74,7 +74,7 @@ critics:
     batch_size: 16
     epochs: 2.0
     seed: 42
-    max_train_rows: 5000  # C_F: twice the rows (its held-out accuracy is what gates DDCG online)
+    max_train_rows: 3600  # C_F: more rows (its accuracy gates DDCG online); 5000 took 1087 s, over the 15-minute budget
     max_val_rows: 600
     evals_per_epoch: 1
   quality:
