@@ -30,7 +30,7 @@ planner:
     timeout_s: 30.0
     max_retries: 4
     prompt: replanning
-    model_path: null
+    model_path:
     temperature: 0.0
     max_new_tokens: 48
     cache_path: data/llm_cache.jsonl
@@ -107,7 +107,7 @@ critics:
     batch_size: 64
     quantize: true
     cache_size: 100000
-    num_threads: null
+    num_threads:
 evaluation:
   seed: 0
   max_steps: 25
@@ -121,14 +121,14 @@ evaluation:
   beta_grid:
   - 1.0
   - 4.0
-  feasibility_threshold: 0.5
+  feasibility_threshold: 0.6
   planner_timeout_s: 120.0
   tree_planner_plans: 2
   episodes_per_split: 30
   validation_episodes: 16
   task_runner: processes
   workers: 2
-  dask_address: null
+  dask_address:
   methods:
   - lid
   - inner_monologue

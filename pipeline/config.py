@@ -161,7 +161,7 @@ class EvaluationParams(Section):
     selection: Literal["argmax", "sample"] = "argmax"
     tau_grid: list[float] = Field(default_factory=lambda: [3.0, 5.0, 7.0, 8.0, 9.0])
     beta_grid: list[float] = Field(default_factory=lambda: [0.5, 1.0, 2.0, 5.0])
-    feasibility_threshold: float = Field(0.5, gt=0, lt=1)
+    feasibility_threshold: float = Field(0.6, gt=0, lt=1)  # tune stage, 16 validation episodes: DDCG SR 12.5 at 0.6, 6.25 at 0.5
     planner_timeout_s: float | None = Field(120.0, gt=0)  # one planner call; above the backend's own retries
     tree_planner_plans: int = Field(2, ge=1)  # plans Tree-Planner samples and merges (the cost grows with it)
     episodes_per_split: int | None = None  # None: every episode of each test split
