@@ -61,6 +61,7 @@ synthesis:
   beam_candidates: 3
   max_train_states: 1200
   max_eval_states: 120
+  premature_done_rate: 0.25  # states that also get a (suboptimal) row for the planner's stop signal
 critics:
   preset: cpu
   table1_backbone: roberta-base
@@ -113,6 +114,8 @@ evaluation:
   max_steps: 25
   max_retries: 3
   fallback: best_rejected
+  sim_feedback: true  # DDCG and DGAP read the simulator's failure of their last action (pipeline/agents/ddcg.py)
+  judge_stop: true  # their critics judge the planner's stop signal like an action
   selection: argmax
   tau_grid:
   - 4.0
@@ -121,7 +124,11 @@ evaluation:
   beta_grid:
   - 1.0
   - 4.0
-  feasibility_threshold: 0.6
+  feasibility_threshold: 0.6  # C_F's while tau and beta are tuned; then the tune stage picks one of:
+  feasibility_threshold_grid:
+  - 0.5
+  - 0.6
+  - 0.7
   planner_timeout_s: 120.0
   tree_planner_plans: 2
   episodes_per_split: 30
@@ -139,3 +146,4 @@ evaluation:
   - ddcg
   - ddcg_no_cf
   - ddcg_no_cq
+  - ddcg_no_sim

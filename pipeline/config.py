@@ -7,7 +7,7 @@ the stages downstream of it.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -103,6 +103,7 @@ class SynthesisParams(Section):
     beam_candidates: int = Field(4, ge=0)
     max_train_states: int = Field(3000, ge=1)
     max_eval_states: int = Field(300, ge=1)  # per held-out split
+    premature_done_rate: float = Field(0.25, ge=0, le=1)  # share of states with a (suboptimal) stop-signal row
 
 
 class CriticTrainParams(Section):
@@ -158,10 +159,14 @@ class EvaluationParams(Section):
     max_steps: int = Field(70, ge=1)  # LID's step limit
     max_retries: int = Field(5, ge=0)  # rejected proposals per step before the fallback
     fallback: Literal["best_rejected", "stop"] = "best_rejected"
+    sim_feedback: bool = True  # DDCG, its ablations and DGAP read their last action's simulator failure (ddcg.py)
+    judge_stop: bool = True  # their critics judge the planner's stop signal like an action (ddcg.py)
     selection: Literal["argmax", "sample"] = "argmax"
     tau_grid: list[float] = Field(default_factory=lambda: [3.0, 5.0, 7.0, 8.0, 9.0])
     beta_grid: list[float] = Field(default_factory=lambda: [0.5, 1.0, 2.0, 5.0])
-    feasibility_threshold: float = Field(0.6, gt=0, lt=1)  # tune stage, 16 validation episodes: DDCG SR 12.5 at 0.6, 6.25 at 0.5
+    feasibility_threshold: float = Field(0.6, gt=0, lt=1)  # C_F's, while tau and beta are tuned
+    feasibility_threshold_grid: list[Annotated[float, Field(gt=0, lt=1)]] = Field(default_factory=lambda: [0.5, 0.6, 0.7],
+                                                                                min_length=1)  # then tuned over these
     planner_timeout_s: float | None = Field(120.0, gt=0)  # one planner call; above the backend's own retries
     tree_planner_plans: int = Field(2, ge=1)  # plans Tree-Planner samples and merges (the cost grows with it)
     episodes_per_split: int | None = None  # None: every episode of each test split
@@ -170,7 +175,8 @@ class EvaluationParams(Section):
     workers: int = Field(2, ge=1)
     dask_address: str | None = None  # task_runner dask: a running cluster's scheduler (tcp://host:8786); None: a local one
     methods: list[str] = Field(default_factory=lambda: [
-        "lid", "inner_monologue", "dgap", "progprompt", "tree_planner", "mldt", "ddcg", "ddcg_no_cf", "ddcg_no_cq"])
+        "lid", "inner_monologue", "dgap", "progprompt", "tree_planner", "mldt", "ddcg", "ddcg_no_cf", "ddcg_no_cq",
+        "ddcg_no_sim"])
 
 
 class Params(Section):

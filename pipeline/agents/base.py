@@ -27,6 +27,7 @@ from pipeline.env.environment import StepResult
 from pipeline.env.observation import Observation
 from pipeline.env.parser import ActionParseError, parse_action
 from pipeline.planners.base import Candidate, Planner, PlannerContext, PlannerError
+from pipeline.tasks.replay import DONE
 from pipeline.text import render_critic_input, short_action
 
 # A candidate whose text is one of these (and that did not parse as an action) means "the task is
@@ -320,6 +321,9 @@ class AgentBase:
     # -- critics ----------------------------------------------------------------------------
     @staticmethod
     def action_text(c: Candidate) -> str:
+        """The candidate as the critics and the feedback name it: the short form, the stop word, or the raw text."""
+        if is_stop(c):
+            return DONE
         return short_action(c.action) if c.action is not None else c.text
 
     def critic_input(self, ctx: PlannerContext, c: Candidate) -> str:

@@ -23,8 +23,21 @@ Choices the paper leaves open, stated:
     pi(a) = sum of their probabilities.
   - Unparsable candidates go to the critics as raw text (C_F is trained on syntax-breaking
     negatives, §3.3); if a critic lets one through, the simulator's parser rejects it.
-  - The planner's stop signal as the top candidate of a step's first round ends the episode
-    (critics judge actions only); in later rounds, after rejections, it is ignored.
+  - The planner's stop signal (`judge_stop`, on by default) is a candidate like the others: C_F and
+    C_Q judge it (the synthesized data has it as the expert row where the goal holds and as a
+    suboptimal row elsewhere, pipeline.critics.synthesis), and the episode ends only if it passes
+    both and Eq. 3 selects it; a rejected stop gets "low quality (...): done" back. With
+    judge_stop=False, a stop as the top candidate of a step's first round ends the episode and is
+    ignored in later rounds. Why judged: a premature stop is the commonest end of a failed episode
+    with the local planner (39 of 60 validation episodes, measured), and success is checked after
+    every executed step, so stopping can only lose.
+  - The simulator's answer (`sim_feedback`, on by default, for DDCG, its ablations and DGAP alike):
+    the critics judge before execution, but a closed-loop agent also sees whether what it sent
+    executed. After a failure, "failed: <action>: <simulator message>" joins the feedback of the
+    next steps and the failed action is not proposed to the critics or sent again until an action
+    executes: a failed action leaves the state unchanged, so it would fail again. Without this, a
+    deterministic planner that gets one action past C_F wrongly re-sends it until the step limit
+    (1036 of DDCG's 1089 failed test steps were the action that had just failed, measured).
   - Fallback when the rounds run out (`fallback`):
       'best_rejected': send the rejected proposal that C_F passed with the highest C_Q score
         (ties: higher pi_llm). A proposal C_F rejected is never sent (d = 0 in Eq. 1): if C_F
@@ -58,7 +71,12 @@ class Entry:
     passed_cf: bool = True
 
 
+STOP_KEY = "stop"
+
+
 def _key(c: Candidate) -> str:
+    if is_stop(c):
+        return STOP_KEY
     return c.action.script() if c.action is not None else "text:" + c.text.strip()
 
 
@@ -66,7 +84,8 @@ class GuidedAgent(AgentBase):
     """The propose / judge / retry / fallback loop shared by DDCG (two critics) and DGAP (one)."""
 
     def __init__(self, planner, *, n_candidates: int = 4, max_retries: int = 5, fallback: str = "best_rejected",
-                 selection: str = "argmax", widen_on_retry: bool = False, patience: int = 2, timeout_s: float | None = None):
+                 selection: str = "argmax", widen_on_retry: bool = False, patience: int = 2, sim_feedback: bool = True,
+                 judge_stop: bool = True, timeout_s: float | None = None):
         super().__init__(planner, timeout_s=timeout_s)
         if fallback not in ("best_rejected", "stop"):
             raise ValueError(f"fallback must be 'best_rejected' or 'stop', got {fallback!r}")
@@ -76,11 +95,36 @@ class GuidedAgent(AgentBase):
             raise ValueError("need n_candidates >= 1, max_retries >= 0, patience >= 1")
         self.n, self.max_retries, self.fallback = n_candidates, max_retries, fallback
         self.selection, self.widen, self.patience = selection, widen_on_retry, patience
+        self.sim_feedback, self.judge_stop = bool(sim_feedback), bool(judge_stop)
         self._idle = 0
+        self._sent: Candidate | None = None
+        self._failed: set[str] = set()  # keys of actions the simulator refused since the last executed one
+        self._sim_notes: list[str] = []
 
     def reset(self, episode, rng):
         super().reset(episode, rng)
         self._idle = 0
+        self._sent, self._failed, self._sim_notes = None, set(), []
+
+    def _read_result(self, turn: Turn) -> None:
+        """Remember a failure of the action sent last turn (until one executes: the state is unchanged)."""
+        sent, self._sent = self._sent, None
+        if not self.sim_feedback or sent is None or turn.last_result is None:
+            return
+        r = turn.last_result
+        if r.executed:
+            self._failed, self._sim_notes = set(), []
+        else:
+            self._failed.add(_key(sent))
+            note = f"failed: {self.action_text(sent)}: {r.message or r.error_type}"
+            if note not in self._sim_notes:
+                self._sim_notes.append(note)
+
+    def _send(self, c: Candidate, reason: str = "") -> Decision:
+        if is_stop(c):  # the critics passed the planner's stop signal (judge_stop)
+            return Decision(stop="planner_stop", reason=reason or "the critics passed the planner's stop signal")
+        self._sent = c
+        return Decision(action=send_top(c), reason=reason)
 
     # -- hooks --------------------------------------------------------------------------------
     def judge(self, ctx: PlannerContext, pool: list[Entry], rec: StepRecord) -> tuple[list[Entry], list[str]]:
@@ -102,7 +146,8 @@ class GuidedAgent(AgentBase):
         return accepted[int(self.rng.choice(len(accepted), p=p / p.sum()))]
 
     def act(self, turn: Turn, rec: StepRecord) -> Decision:
-        feedback: list[str] = []
+        self._read_result(turn)
+        feedback: list[str] = list(self._sim_notes)
         seen: set[str] = set()
         rejected: list[Entry] = []
         for attempt in range(self.max_retries + 1):
@@ -110,7 +155,7 @@ class GuidedAgent(AgentBase):
             cands = self.propose(ctx, self.n * (attempt + 1) if self.widen else self.n, rec)
             precs = [proposal_record(c, attempt) for c in cands]
             rec.proposals.extend(precs)
-            if attempt == 0 and is_stop(cands[0]):  # after rejections a top "done" only means "nothing else"
+            if attempt == 0 and is_stop(cands[0]) and not self.judge_stop:  # later, a top "done" only means "nothing else"
                 precs[0].verdict = "stop"
                 for p in precs[1:]:
                     p.verdict = "unused"
@@ -118,8 +163,10 @@ class GuidedAgent(AgentBase):
             pool: dict[str, Entry] = {}
             for c, p in zip(cands, precs):
                 key = _key(c)
-                if is_stop(c):
+                if is_stop(c) and not self.judge_stop:
                     p.verdict = "unused"
+                elif key in self._failed:
+                    p.verdict = "failed_before"
                 elif key in seen:
                     p.verdict = "repeat"
                 elif key in pool:
@@ -137,7 +184,7 @@ class GuidedAgent(AgentBase):
                 for e in accepted:
                     e.rec.verdict = "chosen" if e is chosen else "not_chosen"
                 self._idle = 0
-                return Decision(action=send_top(chosen.cand))
+                return self._send(chosen.cand)
             rejected.extend(entries)
             feedback.extend(f for f in fb if f not in feedback)
 
@@ -154,7 +201,7 @@ class GuidedAgent(AgentBase):
             return Decision(reason=why)
         rec.fallback = "best_rejected"
         self._idle = 0
-        return Decision(action=send_top(pick.cand), reason=f"retries exhausted; fallback sends {why}: {self.action_text(pick.cand)}")
+        return self._send(pick.cand, f"retries exhausted; fallback sends {why}: {self.action_text(pick.cand)}")
 
 
 class DDCGAgent(GuidedAgent):

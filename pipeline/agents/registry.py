@@ -5,7 +5,7 @@ from pipeline.agents.base import Agent
 from pipeline.agents.baselines import DGAPAgent, InnerMonologueAgent, LIDAgent, MLDTAgent, ProgPromptAgent, TreePlannerAgent
 from pipeline.agents.ddcg import DDCGAgent
 
-METHODS = ("lid", "inner_monologue", "dgap", "progprompt", "tree_planner", "mldt", "ddcg", "ddcg_no_cf", "ddcg_no_cq")
+METHODS = ("lid", "inner_monologue", "dgap", "progprompt", "tree_planner", "mldt", "ddcg", "ddcg_no_cf", "ddcg_no_cq", "ddcg_no_sim")
 DEFAULT_TAU = 7.0
 DEFAULT_BETA = 1.0
 DEFAULT_N_CANDIDATES = 4
@@ -30,7 +30,7 @@ def make_agent(method: str, planner, critics: dict | None, params, *, tau: float
     planner: a pipeline.planners.base.Planner. critics: {'feasibility': C_F, 'quality': C_Q,
     'dgap': DGAP's regressor}, only those the method uses are required. params: the evaluation
     section (pipeline.config.EvaluationParams) or the whole Params: max_retries, fallback,
-    selection, feasibility_threshold; planner_timeout_s where present; num_candidates from
+    selection, sim_feedback, judge_stop, feasibility_threshold; planner_timeout_s where present; num_candidates from
     params.planner when the whole Params is given (else n_candidates, default 4).
     tau, beta (DDCG), dgap_threshold (DGAP, default tau) are chosen on validation by the caller.
     method_kwargs go to the agent's constructor (e.g. n_plans for tree_planner).
@@ -45,7 +45,8 @@ def make_agent(method: str, planner, critics: dict | None, params, *, tau: float
     timeout = timeout_s if timeout_s is not None else getattr(ev, "planner_timeout_s", None)
     tau = DEFAULT_TAU if tau is None else float(tau)
     beta = DEFAULT_BETA if beta is None else float(beta)
-    guided = dict(n_candidates=n, max_retries=ev.max_retries, fallback=ev.fallback, selection=ev.selection, timeout_s=timeout)
+    guided = dict(n_candidates=n, max_retries=ev.max_retries, fallback=ev.fallback, selection=ev.selection,
+                  sim_feedback=getattr(ev, "sim_feedback", True), judge_stop=getattr(ev, "judge_stop", True), timeout_s=timeout)
 
     if method == "lid":
         return LIDAgent(planner, timeout_s=timeout, **method_kwargs)
@@ -60,7 +61,12 @@ def make_agent(method: str, planner, critics: dict | None, params, *, tau: float
         return TreePlannerAgent(planner, n_candidates=n, timeout_s=timeout, **method_kwargs)
     if method == "mldt":
         return MLDTAgent(planner, timeout_s=timeout, **method_kwargs)
-    use_cf, use_cq = method in ("ddcg", "ddcg_no_cq"), method in ("ddcg", "ddcg_no_cf")
-    return DDCGAgent(planner, _critic(critics, "feasibility", method, use_cf), _critic(critics, "quality", method, use_cq),
-                     tau=tau, beta=beta, use_cf=use_cf, use_cq=use_cq, feasibility_threshold=ev.feasibility_threshold,
-                     **guided, **method_kwargs)
+    use_cf, use_cq = method in ("ddcg", "ddcg_no_cq", "ddcg_no_sim"), method in ("ddcg", "ddcg_no_cf", "ddcg_no_sim")
+    if method == "ddcg_no_sim":  # DDCG on the critics' feedback alone: the simulator's failures are not read
+        guided["sim_feedback"] = False
+    agent = DDCGAgent(planner, _critic(critics, "feasibility", method, use_cf), _critic(critics, "quality", method, use_cq),
+                      tau=tau, beta=beta, use_cf=use_cf, use_cq=use_cq, feasibility_threshold=ev.feasibility_threshold,
+                      **guided, **method_kwargs)
+    if method == "ddcg_no_sim":
+        agent.method = method
+    return agent

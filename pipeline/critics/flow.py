@@ -25,7 +25,8 @@ def synthesize_flow(params: SynthesisParams, episodes_dir: str, planner_dir: str
         cap = params.max_train_states if split == "train" else params.max_eval_states
         df, st = synthesize(episodes, split, planner, seed=params.seed, max_states=cap,
                             negatives_per_state=params.negatives_per_state, suboptimal_per_state=params.suboptimal_per_state,
-                            beam_candidates=params.beam_candidates, similarity=similarity)
+                            beam_candidates=params.beam_candidates, premature_done_rate=params.premature_done_rate,
+                            similarity=similarity)
         frames[split], stats[split] = df, st.to_dict()
     with atomic_path(out_dir) as tmp:  # all splits appear together or not at all
         tmp.mkdir()

@@ -21,14 +21,16 @@ from pipeline.env.actions import Action
 from pipeline.env.environment import VirtualHomeEnv
 from pipeline.env.observation import Observation
 from pipeline.tasks.episode import Episode
-from pipeline.tasks.replay import expert_steps
+from pipeline.tasks.replay import DONE, expert_steps
 from pipeline.text import render_critic_input, short_action
 
 COLUMNS = ["text", "feasible", "score", "kind", "perturbation", "episode_id", "split", "action"]
 
 
-def natural(action: Action) -> str:
-    """Plain-English action for the sentence embedder: `put the plate inside the microwave`."""
+def natural(action: Action | None) -> str:
+    """Plain-English action for the sentence embedder: `put the plate inside the microwave`; None is the stop."""
+    if action is None:
+        return "stop, the task is done"
     names = [n.replace("_", " ") for n, _ in action.args]
     v = action.verb
     if v == "PUTIN":
@@ -75,9 +77,10 @@ class SynthesisStats:
     beam_unparsable: int = 0
     beam_equal_expert: int = 0
     states: int = 0
+    final_states: int = 0  # episode ends (the goal holds), where the stop signal is the expert's row
 
     def to_dict(self) -> dict:
-        return {"states": self.states, "rows_by_kind": dict(self.rows_by_kind),
+        return {"states": self.states, "final_states": self.final_states, "rows_by_kind": dict(self.rows_by_kind),
                 "negatives_by_perturbation": dict(self.negatives_by_perturbation),
                 "perturbations_that_executed": dict(self.perturbations_rejected_as_feasible),
                 "beam_candidates": self.beam_candidates, "beam_infeasible": self.beam_infeasible,
@@ -93,8 +96,20 @@ def _with_props(env, obs, prop: str) -> list:
     return [o for o in obs.objects if prop in {p.name for p in env.node(o.id).properties}]
 
 
-def perturbations(env: VirtualHomeEnv, obs: Observation, expert: Action, rng: random.Random) -> list[tuple[str, str, object]]:
-    """(kind, candidate text, state to judge it in) — the state is None for the current one."""
+@dataclass(frozen=True)
+class Branch:
+    """A simulated state a perturbation is judged in, and the actions that led there from the current one."""
+
+    state: object
+    done: tuple[str, ...] = ()
+
+
+# Kinds always kept (before the random draw) when they occur: the minimal pair to the expert row.
+PRIORITY_KINDS = ("repeat_expert",)
+
+
+def perturbations(env: VirtualHomeEnv, obs: Observation, expert: Action, rng: random.Random) -> list[tuple[str, str, Branch | None]]:
+    """(kind, candidate text, branch to judge it in) — the branch is None for the current state."""
     out = []
     held = [i for _, i in obs.holding]
     names = obs.known()
@@ -112,12 +127,14 @@ def perturbations(env: VirtualHomeEnv, obs: Observation, expert: Action, rng: ra
     close_grab = [i for i in grabbable if i in obs.close and i not in held]
     branch, obs2 = None, obs
     if len(held) < 2 and (len(close_grab) >= 2 or (held and close_grab)):
-        snap = env.state
+        snap, done = env.state, []
         for i in close_grab:
             if len(env.observe().holding) >= 2:
                 break
-            env.step(Action("GRAB", ((names[i], i),)))
-        branch, obs2 = env.state, env.observe()
+            grab = Action("GRAB", ((names[i], i),))
+            if env.step(grab).executed:
+                done.append(short_action(grab))
+        branch, obs2 = Branch(env.state, tuple(done)), env.observe()
         env.restore(snap)
     if len(obs2.holding) == 2:
         rest = [i for i in _grabbable(env, obs2) if i not in {h for _, h in obs2.holding}]
@@ -156,10 +173,30 @@ def perturbations(env: VirtualHomeEnv, obs: Observation, expert: Action, rng: ra
         c = rng.choice(far_surfaces)
         h = rng.choice(held)
         out.append(("putback_far", short_action(Action("PUTBACK", ((names[h], h), (c.class_name, c.id)))), None))
+    # open what is open: within reach when possible, so closeness does not already explain the label (683 of
+    # DDCG's failed test steps were `open` of an open container beside the agent)
     opened = [o for o in _with_props(env, obs, "CAN_OPEN") if "OPEN" in o.states]
     if opened:
-        c = rng.choice(opened)
+        c = rng.choice([o for o in opened if o.id in obs.close] or opened)
         out.append(("open_open", short_action(Action("OPEN", ((c.class_name, c.id),))), None))
+    # the expert action again, right after it executed: the same words as the expert row, one step later
+    # (open what was just opened, grab what was just grabbed, put what was just put); a failed action leaves the
+    # state unchanged, so this is also what a planner proposes after it failed once
+    if expert.verb not in ("WALK", "TURNTO"):
+        snap = env.state
+        if env.step(expert).executed:
+            out.append(("repeat_expert", short_action(expert), Branch(env.state, (short_action(expert),))))
+        env.restore(snap)
+    # verbs on objects that do not afford them (the simulator: "afford"): open a table or a room, grab a counter
+    # (`putin` into a surface is not one: the simulator runs it)
+    unopenable = [o for o in obs.objects if o.id in obs.close and "CAN_OPEN" not in {p.name for p in env.node(o.id).properties}]
+    if unopenable or obs.rooms:
+        name, i = rng.choice([(o.class_name, o.id) for o in unopenable] or list(obs.rooms))
+        out.append(("open_unopenable", short_action(Action("OPEN", ((name, i),))), None))
+    ungrabbable = [o for o in obs.objects if o.id in obs.close and o.id not in grabbable]
+    if ungrabbable:
+        c = rng.choice(ungrabbable)
+        out.append(("grab_ungrabbable", short_action(Action("GRAB", ((c.class_name, c.id),))), None))
     if closed:
         c = rng.choice(closed)
         out.append(("close_closed", short_action(Action("CLOSE", ((c.class_name, c.id),))), None))
@@ -192,17 +229,19 @@ def perturbations(env: VirtualHomeEnv, obs: Observation, expert: Action, rng: ra
 
 
 def hard_negatives(env: VirtualHomeEnv, obs: Observation, expert: Action, rng: random.Random, limit: int,
-                   stats: SynthesisStats | None = None) -> list[tuple[str, str, Observation]]:
-    """Up to `limit` perturbations that the simulator rejects: (kind, text, observation it was judged in)."""
+                   stats: SynthesisStats | None = None) -> list[tuple[str, str, Observation, tuple[str, ...]]]:
+    """Up to `limit` perturbations that the simulator rejects: (kind, text, observation it was judged in, actions
+    executed to reach that state after the current history). PRIORITY_KINDS come first, the rest in random order."""
     perts = perturbations(env, obs, expert, rng)
     rng.shuffle(perts)
+    perts.sort(key=lambda p: p[0] not in PRIORITY_KINDS)  # stable: the random order stays within each group
     out = []
     for kind, text, branch in perts:
         if len(out) >= limit:
             break
         snap = env.state
         if branch is not None:
-            env.restore(branch)
+            env.restore(branch.state)
         judged_obs = env.observe()
         result, _ = env.simulate(text)
         env.restore(snap)
@@ -210,7 +249,7 @@ def hard_negatives(env: VirtualHomeEnv, obs: Observation, expert: Action, rng: r
             if stats is not None:
                 stats.perturbations_rejected_as_feasible[kind] += 1
             continue
-        out.append((kind, text, judged_obs))
+        out.append((kind, text, judged_obs, branch.done if branch is not None else ()))
         if stats is not None:
             stats.negatives_by_perturbation[kind] += 1
     return out
@@ -242,8 +281,14 @@ def other_actions(env: VirtualHomeEnv, obs: Observation) -> list[Action]:
 
 def synthesize(episodes: list[Episode], split: str, planner=None, *, seed: int = 0, max_states: int | None = None,
                negatives_per_state: int = 3, suboptimal_per_state: int = 3, beam_candidates: int = 4,
-               similarity: SentenceSimilarity | None = None, progress: bool = True) -> tuple[pd.DataFrame, SynthesisStats]:
-    """Critic rows for one split. `planner` (optional) supplies beam candidates for the suboptimal part."""
+               premature_done_rate: float = 0.0, similarity: SentenceSimilarity | None = None,
+               progress: bool = True) -> tuple[pd.DataFrame, SynthesisStats]:
+    """Critic rows for one split. `planner` (optional) supplies beam candidates for the suboptimal part.
+
+    The stop signal (`DONE`) is a candidate the critics judge too: at the end of each episode with a
+    sampled state, where the goal holds, it is the expert's row (10) and other actions there are suboptimal;
+    at a fraction `premature_done_rate` of the other states it is a suboptimal row scored like any other,
+    by its similarity to the expert action. It is always feasible: stopping breaks no rule of the simulator."""
     from pipeline.planners.base import PlannerContext
 
     rng = random.Random(f"{seed}-{split}")
@@ -261,24 +306,47 @@ def synthesize(episodes: list[Episode], split: str, planner=None, *, seed: int =
         if not any((ep.episode_id, i) in wanted for i in range(len(ep.expert_plan))):
             continue
         classes = ep.goal_classes()
-        for step in expert_steps(ep, env, include_final=False):
-            if (ep.episode_id, step.t) not in wanted:
+        for step in expert_steps(ep, env, include_final=True):
+            final = step.action is None
+            if not final and (ep.episode_id, step.t) not in wanted:
                 continue
-            bar.update(1)
-            stats.states += 1
+            if final:
+                stats.final_states += 1
+            else:
+                bar.update(1)
+                stats.states += 1
             obs, hist, expert = step.observation, step.history, step.action
 
-            def row(text_action: str, feasible: int, score: float, kind: str, pert: str, obs_=obs, action=None):
-                rows.append({"text": render_critic_input(ep.goal_text, obs_, hist, text_action, classes, action),
+            def row(text_action: str, feasible: int, score: float, kind: str, pert: str, obs_=obs, action=None, done=()):
+                rows.append({"text": render_critic_input(ep.goal_text, obs_, [*hist, *done], text_action, classes, action),
                              "feasible": feasible, "score": float(score), "kind": kind, "perturbation": pert,
                              "episode_id": ep.episode_id, "split": split, "action": text_action})
                 stats.rows_by_kind[kind] += 1
 
+            if final:  # the goal holds: stopping is the expert action, anything else is worth less
+                row(DONE, 1, 10.0, "expert", "done")
+                others = other_actions(env, obs)
+                rng.shuffle(others)
+                pool = []
+                for a in others:
+                    if len(pool) >= suboptimal_per_state:
+                        break
+                    if env.is_feasible(a):
+                        pool.append(("other_feasible", a))
+                if pool:
+                    sims = similarity(natural(None), [natural(a) for _, a in pool])
+                    for (src, a), sim in zip(pool, sims):
+                        row(short_action(a), 1, similarity_score(float(sim)), "suboptimal", src, action=a)
+                continue
             row(short_action(expert), 1, 10.0, "expert", "", action=expert)
+            if rng.random() < premature_done_rate:
+                sim = similarity(natural(expert), [natural(None)])[0]
+                row(DONE, 1, similarity_score(float(sim)), "suboptimal", "premature_done")
             # hard negatives
-            for kind, text, judged_obs in hard_negatives(env, obs, expert, rng, negatives_per_state, stats):
+            for kind, text, judged_obs, done in hard_negatives(env, obs, expert, rng, negatives_per_state, stats):
                 # below 3: syntax errors lowest, precondition violations just under the suboptimal band
-                row(text, 0, 0.0 if kind in ("malformed", "unknown_id") else 1.0 + rng.random(), "hard_negative", kind, judged_obs)
+                row(text, 0, 0.0 if kind in ("malformed", "unknown_id") else 1.0 + rng.random(), "hard_negative", kind,
+                    judged_obs, done=done)
             # suboptimal: beam candidates first, then other feasible actions
             pool: list[tuple[str, Action]] = []
             if planner is not None and beam_candidates > 0:

@@ -13,7 +13,7 @@ from pipeline.io import read_parquet, write_json
 from pipeline.reports.tables import summarize
 
 TEST_SPLITS = ("in_distribution", "novel_scenes", "novel_tasks")
-ABLATIONS = ("ddcg_no_cf", "ddcg_no_cq")
+ABLATIONS = ("ddcg_no_cf", "ddcg_no_cq", "ddcg_no_sim")
 
 
 def _rows(episodes_dir: str, split: str, limit: int | None) -> list[dict]:
@@ -30,29 +30,36 @@ def best_setting(scores: dict[float, tuple[float, float]], prefer: str) -> float
 
 
 def make_spec(params: Params, planner_dir: str, critic_dirs: dict[str, str], tau: float, beta: float,
-              dgap_threshold: float | None = None) -> EvalSpec:
+              dgap_threshold: float | None = None, feasibility_threshold: float | None = None) -> EvalSpec:
+    """feasibility_threshold: C_F's, as tuned (None: params.evaluation.feasibility_threshold)."""
+    evaluation = params.evaluation.model_dump()
+    if feasibility_threshold is not None:
+        evaluation["feasibility_threshold"] = float(feasibility_threshold)
     return EvalSpec(params.planner.backend.model_dump(), planner_dir, params.planner.num_candidates, dict(critic_dirs),
-                    params.evaluation.model_dump(), tau, beta, dgap_threshold, params.critics.scoring.model_dump())
+                    evaluation, tau, beta, dgap_threshold, params.critics.scoring.model_dump())
 
 
 @flow(name="tune-tau-beta", log_prints=False, persist_result=False)
 def tune_flow(params: Params, episodes_dir: str, planner_dir: str, critic_dirs: dict[str, str], records_dir: str,
               report_path: str, curve_path: str) -> dict:
-    """Choose tau (C_Q threshold), then beta (Eq. 3 temperature), by DDCG's SR on validation episodes
-    (ties broken by goal progress)."""
+    """Choose tau (C_Q threshold), then beta (Eq. 3 temperature), then C_F's threshold, one after the other, by
+    DDCG's SR on validation episodes (ties broken by goal progress); tau and beta are searched at
+    params.evaluation.feasibility_threshold."""
     ev = params.evaluation
     rows = {"validation": _rows(episodes_dir, "validation", ev.validation_episodes)}
     curve = []
 
-    def score_at(tau: float, beta: float, method: str = "ddcg") -> tuple[float, float]:
+    def score_at(tau: float, beta: float, method: str = "ddcg", threshold: float | None = None) -> tuple[float, float]:
         """(SR, goal progress) on validation: with a weak planner SR ties at 0 across the grid, and
         the share of goal conditions reached still tells the thresholds apart."""
-        spec = make_spec(params, planner_dir, critic_dirs, tau, beta, dgap_threshold=tau)
-        paths = run_jobs([(method, "validation")], rows, spec, Path(records_dir) / f"tau{tau:g}_beta{beta:g}",
+        threshold = ev.feasibility_threshold if threshold is None else threshold
+        spec = make_spec(params, planner_dir, critic_dirs, tau, beta, dgap_threshold=tau, feasibility_threshold=threshold)
+        name = f"tau{tau:g}_beta{beta:g}" + ("" if threshold == ev.feasibility_threshold else f"_cf{threshold:g}")
+        paths = run_jobs([(method, "validation")], rows, spec, Path(records_dir) / name,
                          task_runner=ev.task_runner, workers=ev.workers, dask_address=ev.dask_address)
         s = summarize(read_records(paths[(method, "validation")]))
-        curve.append({"method": method, "tau": tau, "beta": beta, "sr": s["sr"], "goal_progress": s["goal_progress"],
-                      "exec_step": s["exec_step"], "mean_steps": s["mean_steps"]})
+        curve.append({"method": method, "tau": tau, "beta": beta, "feasibility_threshold": threshold, "sr": s["sr"],
+                      "goal_progress": s["goal_progress"], "exec_step": s["exec_step"], "mean_steps": s["mean_steps"]})
         return s["sr"], s["goal_progress"] or 0.0
 
     beta0 = ev.beta_grid[len(ev.beta_grid) // 2]
@@ -63,11 +70,16 @@ def tune_flow(params: Params, episodes_dir: str, planner_dir: str, critic_dirs: 
         if b != beta0:
             beta_score[b] = score_at(best_tau, b)
     best_beta = best_setting(beta_score, "high")
+    cf_score = {ev.feasibility_threshold: beta_score[best_beta]}
+    for th in ev.feasibility_threshold_grid:
+        if th != ev.feasibility_threshold:
+            cf_score[th] = score_at(best_tau, best_beta, threshold=th)
+    best_cf = best_setting(cf_score, "low")
     # DGAP's single-score threshold gets the same search, so the baseline is tuned as fairly as DDCG
     dgap_score = {t: score_at(t, best_beta, "dgap") for t in ev.tau_grid}
     best_dgap = best_setting(dgap_score, "low")
-    result = {"tau": best_tau, "beta": best_beta, "validation_sr": beta_score[best_beta][0],
-              "validation_goal_progress": beta_score[best_beta][1],
+    result = {"tau": best_tau, "beta": best_beta, "feasibility_threshold": best_cf, "validation_sr": cf_score[best_cf][0],
+              "validation_goal_progress": cf_score[best_cf][1],
               "dgap_threshold": best_dgap, "dgap_validation_sr": dgap_score[best_dgap][0],
               "validation_episodes": len(rows["validation"]), "curve": curve}
     Path(curve_path).parent.mkdir(parents=True, exist_ok=True)
@@ -82,7 +94,8 @@ def evaluate_flow(params: Params, methods: list[str], splits: list[str], episode
     tuning = json.loads(Path(tuning_path).read_text())
     ev = params.evaluation
     rows = {s: _rows(episodes_dir, s, ev.episodes_per_split) for s in splits}
-    spec = make_spec(params, planner_dir, critic_dirs, tuning["tau"], tuning["beta"], tuning.get("dgap_threshold"))
+    spec = make_spec(params, planner_dir, critic_dirs, tuning["tau"], tuning["beta"], tuning.get("dgap_threshold"),
+                     tuning.get("feasibility_threshold"))
     jobs = [(m, s) for m in methods for s in splits]
     paths = run_jobs(jobs, rows, spec, records_dir, task_runner=ev.task_runner, workers=ev.workers, dask_address=ev.dask_address)
     return {f"{m}/{s}": str(p) for (m, s), p in paths.items()}

@@ -19,5 +19,6 @@ TABLE3 = {
     "ddcg_no_cq": {"in_distribution": (93.1, 90.0), "novel_scenes": (70.5, 63.2), "novel_tasks": (82.5, 80.0)},
 }
 NAMES = {"mldt": "MLDT", "lid": "LID (LM policy alone)", "progprompt": "ProgPrompt", "tree_planner": "Tree-Planner",
-         "inner_monologue": "Inner Monologue", "dgap": "DGAP", "ddcg": "DDCG", "ddcg_no_cf": "w/o C_F", "ddcg_no_cq": "w/o C_Q"}
+         "inner_monologue": "Inner Monologue", "dgap": "DGAP", "ddcg": "DDCG", "ddcg_no_cf": "w/o C_F", "ddcg_no_cq": "w/o C_Q",
+         "ddcg_no_sim": "w/o simulator feedback (ours, not in the paper)"}
 PAPER_NAMES = {"lid": "LID-ADG", "dgap": "DGAP-GPT4", "ddcg": "DDCG-GPT4"}

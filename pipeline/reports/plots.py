@@ -19,10 +19,13 @@ def plot_sr_vs_tau(curve: pd.DataFrame, path: str | Path) -> None:
     fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.4), squeeze=False)
     if "method" not in curve:
         curve = curve.assign(method="ddcg")
+    if "feasibility_threshold" not in curve:  # curves written before C_F's threshold was tuned
+        curve = curve.assign(feasibility_threshold=float("nan"))
     for ax, (col, ylabel) in zip(axes[0], panels):
-        for (method, beta), g in curve.groupby(["method", "beta"]):
+        for (method, beta, th), g in curve.groupby(["method", "beta", "feasibility_threshold"], dropna=False):
             g = g.sort_values("tau")
-            label = f"DDCG, beta={beta:g}" if method == "ddcg" else f"{method.upper()} (threshold)"
+            cf = "" if pd.isna(th) else f", C_F >= {th:g}"
+            label = f"DDCG, beta={beta:g}{cf}" if method == "ddcg" else f"{method.upper()} (threshold)"
             ax.plot(g["tau"], g[col], marker="o", ls="-" if method == "ddcg" else "--", label=label)
         ax.set_xlabel("tau (C_Q threshold; DGAP: its score threshold)")
         ax.set_ylabel(ylabel)

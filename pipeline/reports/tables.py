@@ -79,7 +79,7 @@ def write_tables(summary: pd.DataFrame, provenance: str, out_dir: str | Path) ->
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t2 = [m for m in ["mldt", "lid", "progprompt", "tree_planner", "inner_monologue", "dgap", "ddcg"] if m in set(summary.method)]
-    t3 = [m for m in ["ddcg", "ddcg_no_cf", "ddcg_no_cq"] if m in set(summary.method)]
+    t3 = [m for m in ["ddcg", "ddcg_no_cf", "ddcg_no_cq", "ddcg_no_sim"] if m in set(summary.method)]
     md2, df2 = _table(summary, t2, TABLE2, provenance, "Table 2: main results")
     md3, df3 = _table(summary, t3, TABLE3, provenance, "Table 3: ablations")
     paths = {"table2.md": md2, "table3.md": md3}

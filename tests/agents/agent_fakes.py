@@ -100,6 +100,9 @@ class TruthFeasibility:
         for t in texts:
             self.texts.append(t)
             action_text = candidate_text(t)
+            if action_text == "done":  # stopping breaks no rule
+                out.append(1.0)
+                continue
             try:
                 out.append(1.0 if self.env.simulate(parse_action(action_text))[0].executed else 0.0)
             except Exception:

@@ -53,7 +53,7 @@ def test_ddcg_never_sends_an_action_its_cf_rejects_and_the_feedback_reaches_the_
 
 def test_without_cf_the_infeasible_proposal_is_sent(episode):
     env, planner = VirtualHomeEnv(), _injecting_planner()
-    agent, _ = _agent("ddcg_no_cf", planner, env)
+    agent, _ = _agent("ddcg_no_cf", planner, env, EvaluationParams(sim_feedback=False))
     rec = rollout(episode, agent, max_steps=10, seed=0, env=env)
     assert agent.method == "ddcg_no_cf"
     step = rec.step_records[3]
@@ -61,6 +61,31 @@ def test_without_cf_the_infeasible_proposal_is_sent(episode):
     # nothing tells the planner why, so it proposes the same action at the same state until the limit
     assert rec.stop_reason == "step_limit" and rec.failures_by_error_type == {"afford": 7}
     assert all(p.p_feasible is None for s in rec.step_records for p in s.proposals)  # C_F never asked
+
+
+def test_a_simulator_failure_is_fed_back_and_the_failed_action_is_not_sent_again(episode):
+    """sim_feedback (default): after PUTIN fails, the next step's planner call carries the simulator's message,
+    the planner's repeat of PUTIN is not judged or sent, and the next candidate is; once an action executes the
+    memory is cleared."""
+    env = VirtualHomeEnv()
+    planner = ScriptedPlanner(table={AT_OPEN: [(PUTIN, -0.1), (EXPERT[3], -1.0)]})
+    agent, critics = _agent("ddcg_no_cf", planner, env, n_candidates=2)
+    rec = rollout(episode, agent, max_steps=70, seed=0, env=env)
+    failed = [s for s in rec.step_records if s.outcome == "failed"]
+    assert [s.action for s in failed] == [PUTIN] and rec.failures_by_error_type == {"afford": 1}
+    after = rec.step_records[rec.step_records.index(failed[0]) + 1]
+    assert [p.verdict for p in after.proposals] == ["failed_before", "chosen"] and after.action == EXPERT[3]
+    assert after.feedback and after.feedback[0].startswith("failed: putin plate(2001) microwave(297): ")
+    assert all(not s.feedback for s in rec.step_records[rec.step_records.index(after) + 1:])  # cleared once one ran
+    assert rec.success
+
+
+def test_without_sim_feedback_the_failed_action_is_sent_again(episode):
+    env = VirtualHomeEnv()
+    planner = ScriptedPlanner(table={AT_OPEN: [(PUTIN, -0.1), (EXPERT[3], -1.0)]})
+    agent, _ = _agent("ddcg_no_cf", planner, env, EvaluationParams(sim_feedback=False), n_candidates=2)
+    rec = rollout(episode, agent, max_steps=10, seed=0, env=env)
+    assert rec.failures_by_error_type == {"afford": 7} and not rec.success
 
 
 def test_low_quality_feedback_names_the_score_and_tau(episode):
@@ -194,16 +219,34 @@ def test_make_agent_requires_the_critics_a_method_uses():
         make_agent("gpt5", ScriptedPlanner(), {}, EvaluationParams())
 
 
-def test_a_stop_signal_ends_the_episode_only_in_the_first_round(episode):
+def test_without_judge_stop_a_stop_signal_ends_the_episode_only_in_the_first_round(episode):
     env = VirtualHomeEnv()
+    params = EvaluationParams(judge_stop=False)
     detour = "[WALK] <bathroom> (1)"
     # round 1: a low-quality detour; round 2 (after feedback): "done" on top, then the expert action
     planner = ScriptedPlanner(table={(): [(detour, 0.0)]},
                               on_feedback=lambda ctx: [("done", -0.1), (EXPERT[0], -0.5)] if not ctx.history else None)
-    agent, _ = _agent("ddcg", planner, env, quality=TableQuality({short(detour): 1.0}), n_candidates=2)
+    agent, _ = _agent("ddcg", planner, env, params, quality=TableQuality({short(detour): 1.0}), n_candidates=2)
     rec = rollout(episode, agent, max_steps=70, seed=0, env=env)
     assert rec.step_records[0].action == EXPERT[0] and rec.success
     assert [p.verdict for p in rec.step_records[0].proposals] == ["low_quality", "unused", "chosen"]
     stop_first = ScriptedPlanner(plan=[])  # "done" straight away
-    agent, _ = _agent("ddcg", stop_first, env)
+    agent, _ = _agent("ddcg", stop_first, env, params)
     assert rollout(episode, agent, max_steps=70, seed=0, env=env).stop_reason == "planner_stop"
+
+
+def test_the_critics_judge_the_stop_signal_like_an_action(episode):
+    """judge_stop (default): a premature "done" that C_Q scores under tau is rejected and the next candidate runs; a "done" that passes both critics ends the episode."""
+    env = VirtualHomeEnv()
+    early = ScriptedPlanner(table={(): [("done", -0.1), (EXPERT[0], -0.5)]})
+    agent, critics = _agent("ddcg", early, env, quality=TableQuality({"done": 2.0}), n_candidates=2)
+    rec = rollout(episode, agent, max_steps=70, seed=0, env=env)
+    first = rec.step_records[0]
+    assert [p.verdict for p in first.proposals] == ["low_quality", "chosen"] and first.action == EXPERT[0]
+    assert first.proposals[0].quality == 2.0 and first.proposals[0].p_feasible == 1.0
+    assert any(t.endswith(" || action: done") for t in critics["feasibility"].texts)  # C_F saw the stop word
+    assert rec.success
+    agent, _ = _agent("ddcg", early, env, quality=TableQuality({"done": 9.0}), n_candidates=2)
+    rec = rollout(episode, agent, max_steps=70, seed=0, env=env)
+    assert rec.stop_reason == "planner_stop" and rec.n_sent == 0
+    assert [p.verdict for p in rec.step_records[0].proposals] == ["chosen", "not_chosen"]

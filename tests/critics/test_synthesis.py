@@ -5,7 +5,7 @@ from pipeline.critics.synthesis import SentenceSimilarity, hard_negatives, natur
 from pipeline.env.actions import Action
 from pipeline.env.parser import parse_action
 from pipeline.tasks.replay import expert_steps
-from pipeline.text import render_critic_input
+from pipeline.text import render_critic_input, short_action
 from tests.fixtures import kitchen_episode
 
 
@@ -27,7 +27,21 @@ def test_parts_and_ranges(data):
     assert (df[df.kind == "hard_negative"].score < 3).all() and (df[df.kind == "hard_negative"].feasible == 0).all()
     sub = df[df.kind == "suboptimal"]
     assert ((sub.score >= 3) & (sub.score <= 9)).all() and (sub.feasible == 1).all()
-    assert stats.rows_by_kind["expert"] == (1 + 2 + 2 * 4) + (1 + 4)  # every (state, expert action): walk to the kitchen, open, 4 per plate
+    # every (state, expert action): walk to the kitchen, open, 4 per plate; and the stop signal at each episode's end
+    assert stats.rows_by_kind["expert"] == (1 + 2 + 2 * 4) + (1 + 4) + 2 and stats.final_states == 2
+    done = df[df.action == "done"]
+    assert list(done.kind) == ["expert", "expert"] and (done.score == 10).all() and (done.perturbation == "done").all()
+
+
+def test_premature_stop_signal_rows_are_scored_like_other_suboptimal_rows(similarity):
+    ep = kitchen_episode(1, "early")
+    df, stats = synthesize([ep], "train", None, seed=0, negatives_per_state=0, suboptimal_per_state=1,
+                           premature_done_rate=1.0, similarity=similarity, progress=False)
+    early = df[df.perturbation == "premature_done"]
+    assert len(early) == stats.states == len(ep.expert_plan)  # one per state before the end
+    assert (early.kind == "suboptimal").all() and (early.feasible == 1).all()
+    assert ((early.score >= 3) & (early.score < 9)).all()
+    assert all(t.endswith(" || action: done") for t in early.text)  # the stop signal has no arguments to show
 
 
 def test_every_perturbation_kind_is_rejected_by_the_simulator():
@@ -40,18 +54,21 @@ def test_every_perturbation_kind_is_rejected_by_the_simulator():
             for kind, text, branch in perturbations(step.env, step.observation, step.action, rng):
                 snap = step.env.state
                 if branch is not None:
-                    step.env.restore(branch)
+                    step.env.restore(branch.state)
                 executed = step.env.simulate(text)[0].executed
                 step.env.restore(snap)
                 if not executed:
                     seen.add(kind)
-            for kind, text, judged in hard_negatives(step.env, step.observation, step.action, rng, 20):
+            for kind, text, judged, done in hard_negatives(step.env, step.observation, step.action, rng, 20):
                 assert judged is not None
-                if kind not in ("grab_hands_full", "open_hands_full"):  # judged in a branch where both hands were filled first
+                if kind == "repeat_expert":  # judged in a branch one step on: the expert action was just done
+                    assert done == (text,) and text == short_action(step.action)
+                if kind not in ("grab_hands_full", "open_hands_full", "repeat_expert"):  # judged in a branch
                     assert not step.env.simulate(text)[0].executed, (kind, text)
                     assert step.env.state is not None
     assert {"grab_far", "grab_hands_full", "grab_held", "putin_not_holding", "putback_not_holding", "unknown_id", "not_visible",
-            "malformed", "close_closed", "open_open", "putin_closed", "open_far", "putback_far", "switchoff_off"} <= seen, seen
+            "malformed", "close_closed", "open_open", "putin_closed", "open_far", "putback_far", "switchoff_off",
+            "repeat_expert", "open_unopenable", "grab_ungrabbable"} <= seen, seen
 
 
 def test_open_with_both_hands_full_is_a_rejected_negative():
