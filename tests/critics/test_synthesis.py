@@ -108,3 +108,19 @@ def test_similarity_orders_actions(similarity):
     expert = natural(Action("PUTIN", (("plate", 1), ("microwave", 2))))
     sims = similarity(expert, [natural(Action("PUTIN", (("plate", 1), ("sink", 3)))), natural(Action("WALK", (("bathroom", 4),)))])
     assert sims[0] > sims[1]
+
+
+def test_repeat_expert_is_always_kept_and_judged_one_step_on():
+    """With room for one negative, a state whose expert action can be repeated gives `repeat_expert`: the same
+    text as the expert row, judged after the expert action ran (its history ends with it), refused there."""
+    import random
+    ep = kitchen_episode(1, "rep")
+    for step in expert_steps(ep, include_final=False):
+        if step.action.verb == "WALK":
+            continue
+        (kind, text, judged, done), = hard_negatives(step.env, step.observation, step.action, random.Random(0), 1)
+        assert kind == "repeat_expert" and text == short_action(step.action) and done == (text,)
+        snap = step.env.state
+        step.env.step(step.action)
+        assert not step.env.simulate(text)[0].executed
+        step.env.restore(snap)
