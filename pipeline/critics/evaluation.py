@@ -2,8 +2,10 @@
 
 Per split (validation and each test split's synthesized rows):
   C_F   accuracy, F1 (feasible = positive), AUROC of P(feasible), on every row, and accuracy per perturbation
-  C_Q   MSE and Spearman on the feasible rows (the rows it is trained for)
-  DGAP  MSE and Spearman on every row (its single score covers both)
+  C_Q   MSE and Spearman on the feasible rows (the rows it is trained for); Spearman without the stop-signal
+        rows too (`spearman_actions`), and how often the expert row scores highest among the rows of its
+        state (`expert_top1`, `states_ranked`): the choice C_Q makes online
+  DGAP  the same on every row (its single score covers both)
 """
 from __future__ import annotations
 
@@ -15,6 +17,8 @@ import pandas as pd
 from pipeline.critics.metric_modules import feasibility_metrics, load_metric, regression_metrics
 from pipeline.critics.model import check_frame
 from pipeline.critics.scorer import load_critic
+from pipeline.tasks.replay import DONE
+from pipeline.text import ACTION_SEP
 
 # Target from issue 5: C_F accuracy >= 0.97 on Novel Scenes and Novel Tasks, C_Q Spearman >= 0.8.
 TARGETS = {"cf_accuracy": 0.97, "cq_spearman": 0.8}
@@ -41,10 +45,31 @@ def evaluate_feasibility(critic, df: pd.DataFrame, threshold: float = 0.5) -> di
     return res
 
 
+def expert_top1(df: pd.DataFrame, scores: np.ndarray) -> tuple[float | None, int]:
+    """Share of states (rows with the same text before the candidate) with an expert row and another row
+    where the expert row scores highest (ties count against it), and how many such states there are."""
+    state = df["text"].str.partition(ACTION_SEP)[0].to_numpy()
+    expert = (df["kind"] == "expert").to_numpy()
+    hits = ranked = 0
+    for idx in pd.Series(range(len(df))).groupby(state).indices.values():
+        e = idx[expert[idx]]
+        if len(e) == 1 and len(idx) > 1:
+            ranked += 1
+            others = idx[idx != e[0]]
+            hits += bool(scores[e[0]] > scores[others].max())
+    return (hits / ranked if ranked else None), ranked
+
+
 def evaluate_regressor(critic, df: pd.DataFrame) -> dict:
     if len(df) == 0:
         return {"mse": None, "spearman": None, "n": 0}
-    return regression_metrics(df["score"].to_numpy(np.float64), critic.score(df["text"].tolist()))
+    scores = np.asarray(critic.score(df["text"].tolist()), dtype=np.float64)
+    res = regression_metrics(df["score"].to_numpy(np.float64), scores)
+    actions = (df["action"] != DONE).to_numpy() if "action" in df else np.ones(len(df), bool)
+    res["spearman_actions"] = (regression_metrics(df["score"].to_numpy(np.float64)[actions], scores[actions])["spearman"]
+                               if actions.sum() > 1 else None)
+    res["expert_top1"], res["states_ranked"] = expert_top1(df.reset_index(drop=True), scores)
+    return res
 
 
 def evaluate_critics(cf_path: str | Path | None, cq_path: str | Path | None, dgap_path: str | Path | None,
