@@ -3,7 +3,7 @@
 Speed: proposals/s single (greedy, beam) and batched. Accuracy: on the expert steps of the first
 `--accuracy-episodes` episodes of validation and each test split, how often the greedy proposal is
 the expert's action (`top1`) and how often the expert's action is among the 4 beam candidates that
-DDCG's critics choose from (`in_top4`), with top-1 per expert verb.
+DDCG's critics choose from (`in_top4`), both per expert verb too.
 
 Usage: python scripts/bench_planner.py [--model models/planner] [--episodes data/episodes/validation.parquet]"""
 from __future__ import annotations
@@ -44,11 +44,14 @@ def next_action_accuracy(planner: LocalPlanner, path: Path, n_episodes: int) -> 
     greedy = [c.text for i in range(0, len(ctxs), 16) for c in planner.propose_batch(ctxs[i:i + 16])]
     top4 = [[c.text for c in planner.propose(ctx, 4)] for ctx in ctxs]
     by_verb: dict[str, list[int]] = {}
-    for g, t in zip(greedy, targets):
+    in4_by_verb: dict[str, list[int]] = {}
+    for g, c, t in zip(greedy, top4, targets):
         by_verb.setdefault(t.split()[0], []).append(int(g == t))
+        in4_by_verb.setdefault(t.split()[0], []).append(int(t in c))
     return {"steps": len(targets), "top1": round(sum(g == t for g, t in zip(greedy, targets)) / len(targets), 3),
             "in_top4": round(sum(t in c for c, t in zip(top4, targets)) / len(targets), 3),
-            "top1_by_verb": {v: {"top1": round(sum(x) / len(x), 3), "n": len(x)} for v, x in sorted(by_verb.items())}}
+            "top1_by_verb": {v: {"top1": round(sum(x) / len(x), 3), "n": len(x)} for v, x in sorted(by_verb.items())},
+            "in_top4_by_verb": {v: round(sum(x) / len(x), 3) for v, x in sorted(in4_by_verb.items())}}
 
 
 def rate(fn, items) -> float:
