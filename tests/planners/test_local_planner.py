@@ -114,3 +114,27 @@ def test_grounded_decoding_copies_objects_from_the_prompt():
     ids = torch.tensor([prompt + t("grab fork ("), prompt + t("grab fork (")])
     out = proc(ids, scores)
     assert torch.isfinite(out[0]).nonzero().flatten().tolist() == sorted(t("431 433"))
+
+
+def test_bench_next_action_accuracy_counts_top1_and_top4_per_verb(trained, tmp_path):
+    """scripts/bench_planner.py's accuracy figures (they back the notes on the planner's ceiling): on the
+    training episodes themselves the tiny policy is right at most steps, and the per-verb rates are shares."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    import pandas as pd
+
+    out, _, episodes = trained
+    path = tmp_path / "eps.parquet"
+    pd.DataFrame([e.to_row() for e in episodes]).to_parquet(path)
+    spec = importlib.util.spec_from_file_location("bench_planner", Path(__file__).parents[2] / "scripts" / "bench_planner.py")
+    bench = importlib.util.module_from_spec(spec)
+    sys.modules["bench_planner"] = bench
+    spec.loader.exec_module(bench)
+    res = bench.next_action_accuracy(LocalPlanner(out, num_beams=4), path, len(episodes))
+    assert res["steps"] == sum(len(e.expert_plan) + 1 for e in episodes)  # every step and the final done
+    assert res["top1"] > 0.5 and res["in_top4"] > 0.5
+    assert set(res["in_top4_by_verb"]) == set(res["top1_by_verb"]) and "done" in res["in_top4_by_verb"]
+    for rate in res["in_top4_by_verb"].values():
+        assert 0.0 <= rate <= 1.0
