@@ -323,46 +323,32 @@ def synthesize(episodes: list[Episode], split: str, planner=None, *, seed: int =
                              "episode_id": ep.episode_id, "split": split, "action": text_action})
                 stats.rows_by_kind[kind] += 1
 
+            pool: list[tuple[str, Action]] = []  # suboptimal candidates: beam candidates first, then other feasible actions
             if final:  # the goal holds: stopping is the expert action, anything else is worth less
                 row(DONE, 1, 10.0, "expert", "done")
-                others = other_actions(env, obs)
-                rng.shuffle(others)
-                pool = []
-                for a in others:
-                    if len(pool) >= suboptimal_per_state:
-                        break
-                    if env.is_feasible(a):
-                        pool.append(("other_feasible", a))
-                if pool:
-                    sims = similarity(natural(None), [natural(a) for _, a in pool])
-                    for (src, a), sim in zip(pool, sims):
-                        row(short_action(a), 1, similarity_score(float(sim)), "suboptimal", src, action=a)
-                continue
-            row(short_action(expert), 1, 10.0, "expert", "", action=expert)
-            if rng.random() < premature_done_rate:
-                sim = similarity(natural(expert), [natural(None)])[0]
-                row(DONE, 1, similarity_score(float(sim)), "suboptimal", "premature_done")
-            # hard negatives
-            for kind, text, judged_obs, done in hard_negatives(env, obs, expert, rng, negatives_per_state, stats):
-                # below 3: syntax errors lowest, precondition violations just under the suboptimal band
-                row(text, 0, 0.0 if kind in ("malformed", "unknown_id") else 1.0 + rng.random(), "hard_negative", kind,
-                    judged_obs, done=done)
-            # suboptimal: beam candidates first, then other feasible actions
-            pool: list[tuple[str, Action]] = []
-            if planner is not None and beam_candidates > 0:
-                ctx = PlannerContext(ep.goal, ep.goal_text, obs, hist, [], classes)
-                for c in planner.propose(ctx, beam_candidates):
-                    stats.beam_candidates += 1
-                    if c.action is None:
-                        stats.beam_unparsable += 1
-                        continue
-                    if c.action == expert:
-                        stats.beam_equal_expert += 1
-                        continue
-                    if not env.is_feasible(c.action):
-                        stats.beam_infeasible += 1
-                        continue
-                    pool.append(("beam", c.action))
+            else:
+                row(short_action(expert), 1, 10.0, "expert", "", action=expert)
+                if rng.random() < premature_done_rate:
+                    sim = similarity(natural(expert), [natural(None)])[0]
+                    row(DONE, 1, similarity_score(float(sim)), "suboptimal", "premature_done")
+                for kind, text, judged_obs, done in hard_negatives(env, obs, expert, rng, negatives_per_state, stats):
+                    # below 3: syntax errors lowest, precondition violations just under the suboptimal band
+                    row(text, 0, 0.0 if kind in ("malformed", "unknown_id") else 1.0 + rng.random(), "hard_negative", kind,
+                        judged_obs, done=done)
+                if planner is not None and beam_candidates > 0:
+                    ctx = PlannerContext(ep.goal, ep.goal_text, obs, hist, [], classes)
+                    for c in planner.propose(ctx, beam_candidates):
+                        stats.beam_candidates += 1
+                        if c.action is None:
+                            stats.beam_unparsable += 1
+                            continue
+                        if c.action == expert:
+                            stats.beam_equal_expert += 1
+                            continue
+                        if not env.is_feasible(c.action):
+                            stats.beam_infeasible += 1
+                            continue
+                        pool.append(("beam", c.action))
             others = [a for a in other_actions(env, obs) if a != expert]
             rng.shuffle(others)
             for a in others:
@@ -371,7 +357,7 @@ def synthesize(episodes: list[Episode], split: str, planner=None, *, seed: int =
                 if all(a != b for _, b in pool) and env.is_feasible(a):
                     pool.append(("other_feasible", a))
             pool = pool[:suboptimal_per_state]
-            if pool:
+            if pool:  # scored by similarity to the expert action (at the end: to stopping)
                 sims = similarity(natural(expert), [natural(a) for _, a in pool])
                 for (src, a), sim in zip(pool, sims):
                     row(short_action(a), 1, similarity_score(float(sim)), "suboptimal", src, action=a)
