@@ -196,6 +196,25 @@ class Decision:
     reason: str = ""
 
 
+class FailureMemory:
+    """What the simulator refused since the last action that executed (a failed action leaves the state unchanged,
+    so it would fail again): the refused actions' keys, and one "failed: <action>: <message>" line for each."""
+
+    def __init__(self):
+        self.keys: set[str] = set()
+        self.notes: list[str] = []
+
+    def update(self, key: str, text: str, result: StepResult) -> None:
+        """Record the answer to the action sent last (`key` identifies it, `text` names it in the feedback)."""
+        if result.executed:
+            self.keys, self.notes = set(), []
+            return
+        self.keys.add(key)
+        note = f"failed: {text}: {result.message or result.error_type}"
+        if note not in self.notes:
+            self.notes.append(note)
+
+
 class PlannerFailure(RuntimeError):
     """The planner could not give a usable answer this turn (raised, timed out, garbage reply)."""
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.agents.base import AgentBase, Decision, StepRecord, Turn, is_stop, proposal_record, send_top
+from pipeline.agents.base import AgentBase, Decision, FailureMemory, StepRecord, Turn, is_stop, proposal_record, send_top
 from pipeline.agents.ddcg import Entry, GuidedAgent
 from pipeline.env.actions import Action
 from pipeline.env.goals import RELATIONS, Goal, Predicate
@@ -75,31 +75,26 @@ class InnerMonologueAgent(AgentBase):
 
     def reset(self, episode, rng):
         super().reset(episode, rng)
-        self._feedback: list[str] = []
-        self._failed: set[str] = set()
+        self._memory = FailureMemory()
         self._sent: Candidate | None = None
 
     def act(self, turn: Turn, rec: StepRecord) -> Decision:
         if self._sent is not None and turn.last_result is not None:
-            if turn.last_result.executed:
-                self._feedback, self._failed = [], set()
-            else:
-                r = turn.last_result
-                self._feedback.append(f"failed: {self.action_text(self._sent)}: {r.message or r.error_type}")
-                self._failed.add(_key(self._sent))
+            self._memory.update(_key(self._sent), self.action_text(self._sent), turn.last_result)
         self._sent = None
-        n = self.n if (self._failed and self.exclude_failed) else 1
-        cands = self.propose(self.context(turn, self._feedback), n, rec)
+        failed = self._memory.keys
+        n = self.n if (failed and self.exclude_failed) else 1
+        cands = self.propose(self.context(turn, self._memory.notes), n, rec)
         precs = _record(rec, cands)
         if is_stop(cands[0]):
             precs[0].verdict = "stop"
             return Decision(stop="planner_stop")
         pick = 0
         if self.exclude_failed:
-            fresh = [i for i, c in enumerate(cands) if not is_stop(c) and _key(c) not in self._failed]
+            fresh = [i for i, c in enumerate(cands) if not is_stop(c) and _key(c) not in failed]
             pick = fresh[0] if fresh else 0
             for i in range(pick):
-                precs[i].verdict = "repeat" if _key(cands[i]) in self._failed else "unused"
+                precs[i].verdict = "repeat" if _key(cands[i]) in failed else "unused"
         precs[pick].verdict = "chosen" if cands[pick].action is not None else "sent_unparsed"
         for p in precs[pick + 1:]:
             p.verdict = "unused"

@@ -53,7 +53,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.agents.base import AgentBase, Decision, ProposalRecord, StepRecord, Turn, is_stop, proposal_record, send_top
+from pipeline.agents.base import AgentBase, Decision, FailureMemory, ProposalRecord, StepRecord, Turn, is_stop, proposal_record, send_top
 from pipeline.planners.base import Candidate, PlannerContext
 
 
@@ -98,27 +98,17 @@ class GuidedAgent(AgentBase):
         self.sim_feedback, self.judge_stop = bool(sim_feedback), bool(judge_stop)
         self._idle = 0
         self._sent: Candidate | None = None
-        self._failed: set[str] = set()  # keys of actions the simulator refused since the last executed one
-        self._sim_notes: list[str] = []
+        self._memory = FailureMemory()  # stays empty without sim_feedback
 
     def reset(self, episode, rng):
         super().reset(episode, rng)
         self._idle = 0
-        self._sent, self._failed, self._sim_notes = None, set(), []
+        self._sent, self._memory = None, FailureMemory()
 
     def _read_result(self, turn: Turn) -> None:
-        """Remember a failure of the action sent last turn (until one executes: the state is unchanged)."""
         sent, self._sent = self._sent, None
-        if not self.sim_feedback or sent is None or turn.last_result is None:
-            return
-        r = turn.last_result
-        if r.executed:
-            self._failed, self._sim_notes = set(), []
-        else:
-            self._failed.add(_key(sent))
-            note = f"failed: {self.action_text(sent)}: {r.message or r.error_type}"
-            if note not in self._sim_notes:
-                self._sim_notes.append(note)
+        if self.sim_feedback and sent is not None and turn.last_result is not None:
+            self._memory.update(_key(sent), self.action_text(sent), turn.last_result)
 
     def _send(self, c: Candidate, reason: str = "") -> Decision:
         if is_stop(c):  # the critics passed the planner's stop signal (judge_stop)
@@ -147,7 +137,7 @@ class GuidedAgent(AgentBase):
 
     def act(self, turn: Turn, rec: StepRecord) -> Decision:
         self._read_result(turn)
-        feedback: list[str] = list(self._sim_notes)
+        feedback: list[str] = list(self._memory.notes)
         seen: set[str] = set()
         rejected: list[Entry] = []
         for attempt in range(self.max_retries + 1):
@@ -165,7 +155,7 @@ class GuidedAgent(AgentBase):
                 key = _key(c)
                 if is_stop(c) and not self.judge_stop:
                     p.verdict = "unused"
-                elif key in self._failed:
+                elif key in self._memory.keys:
                     p.verdict = "failed_before"
                 elif key in seen:
                     p.verdict = "repeat"

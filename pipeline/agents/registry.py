@@ -46,7 +46,7 @@ def make_agent(method: str, planner, critics: dict | None, params, *, tau: float
     tau = DEFAULT_TAU if tau is None else float(tau)
     beta = DEFAULT_BETA if beta is None else float(beta)
     guided = dict(n_candidates=n, max_retries=ev.max_retries, fallback=ev.fallback, selection=ev.selection,
-                  sim_feedback=getattr(ev, "sim_feedback", True), judge_stop=getattr(ev, "judge_stop", True), timeout_s=timeout)
+                  sim_feedback=ev.sim_feedback, judge_stop=ev.judge_stop, timeout_s=timeout)
 
     if method == "lid":
         return LIDAgent(planner, timeout_s=timeout, **method_kwargs)

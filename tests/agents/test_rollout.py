@@ -124,3 +124,16 @@ def test_misconfigured_backend_stops_the_run(apartment1):
 
     with pytest.raises(PlannerError, match="connection refused"):
         rollout(make_episode(apartment1), make_agent("lid", Unreachable(), {}, EvaluationParams()), 10, 0)
+
+
+def test_failure_memory_keeps_refusals_until_an_action_executes():
+    from pipeline.agents.base import FailureMemory
+    from pipeline.env.environment import StepResult
+
+    m = FailureMemory()
+    refused = StepResult(action="[OPEN] <cup> (1)", executed=False, error_type="afford", message="<cup> (1) can not be opened")
+    m.update("k1", "open cup(1)", refused)
+    m.update("k1", "open cup(1)", refused)  # the same refusal again: one line
+    assert m.keys == {"k1"} and m.notes == ["failed: open cup(1): <cup> (1) can not be opened"]
+    m.update("k2", "walk cup(1)", StepResult(action="[WALK] <cup> (1)", executed=True))
+    assert m.keys == set() and m.notes == []
