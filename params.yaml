@@ -46,8 +46,8 @@ planner:
     n_layer: 3
     n_head: 4
     n_embd: 96
-    max_length: 256
-    epochs: 6.0
+    max_length: 320  # the longest prompt is ~300 tokens; at 256 the goal was cut off in 14-37% of steps
+    epochs: 12.0  # 6 epochs: next-action top-1 0.35 on validation, 12: 0.53 (measured; the policy underfits)
     batch_size: 16
     learning_rate: 0.002
     dropout: 0.0

@@ -77,12 +77,12 @@ class PlannerBackend(Section):
 
 
 class LocalPlannerParams(Section):
-    """The `local` GPT-2 policy. Defaults train in about 8 min on the 2 cores here (all ~5300 expert steps)."""
+    """The `local` GPT-2 policy. Defaults train in about 16 min on the 2 cores here (all ~5300 expert steps)."""
     n_layer: int = Field(3, ge=1)
     n_head: int = Field(4, ge=1)
     n_embd: int = Field(96, ge=16)  # 4 layers x 128 for 3 epochs reached a worse loss than this in the same time
-    max_length: int = Field(256, ge=32)
-    epochs: float = Field(6.0, gt=0)
+    max_length: int = Field(320, ge=32)
+    epochs: float = Field(12.0, gt=0)
     batch_size: int = Field(16, ge=1)
     learning_rate: float = Field(2e-3, gt=0)
     dropout: float = Field(0.0, ge=0.0, lt=1.0)  # 0: the policy underfits in this budget (train loss ~ val loss, measured)

@@ -279,6 +279,29 @@ def other_actions(env: VirtualHomeEnv, obs: Observation) -> list[Action]:
     return acts
 
 
+PUT_VERBS = ("putin", "putback")
+WRONG_PUT_DONE_SCORE = 3.0  # the floor of the suboptimal band: feasible, and the episode fails
+
+
+def wrong_put_branch(env: VirtualHomeEnv, obs: Observation, expert: Action, goal, rng: random.Random) -> Branch | None:
+    """Where the expert puts an object, the branch in which it went onto another destination within reach
+    instead (DDCG's commonest end online: a put on the wrong surface, then the planner's stop); None when
+    no other put of that object executes here with the goal still unmet."""
+    if expert.verb not in ("PUTIN", "PUTBACK"):
+        return None
+    held = expert.args[0]
+    wrong = [a for a in other_actions(env, obs) if a.verb in ("PUTIN", "PUTBACK") and a.args[0] == held and a != expert]
+    rng.shuffle(wrong)
+    snap = env.state
+    for a in wrong:
+        if env.step(a).executed and not goal.holds(env.state):
+            branch = Branch(env.state, (short_action(a),))
+            env.restore(snap)
+            return branch
+        env.restore(snap)
+    return None
+
+
 def synthesize(episodes: list[Episode], split: str, planner=None, *, seed: int = 0, max_states: int | None = None,
                negatives_per_state: int = 3, suboptimal_per_state: int = 3, beam_candidates: int = 4,
                premature_done_rate: float = 0.0, similarity: SentenceSimilarity | None = None,
@@ -287,8 +310,10 @@ def synthesize(episodes: list[Episode], split: str, planner=None, *, seed: int =
 
     The stop signal (`DONE`) is a candidate the critics judge too: at the end of each episode with a
     sampled state, where the goal holds, it is the expert's row (10) and other actions there are suboptimal;
-    at a fraction `premature_done_rate` of the other states it is a suboptimal row scored like any other,
-    by its similarity to the expert action. It is always feasible: stopping breaks no rule of the simulator."""
+    at a fraction `premature_done_rate` of the other states, and at every state right after a put, it is a
+    suboptimal row scored like any other, by its similarity to the expert action; where the expert puts an
+    object, the state after a put onto another destination gets a `done` row at the band's floor
+    (`wrong_put_branch`). It is always feasible: stopping breaks no rule of the simulator."""
     from pipeline.planners.base import PlannerContext
 
     rng = random.Random(f"{seed}-{split}")
@@ -328,9 +353,18 @@ def synthesize(episodes: list[Episode], split: str, planner=None, *, seed: int =
                 row(DONE, 1, 10.0, "expert", "done")
             else:
                 row(short_action(expert), 1, 10.0, "expert", "", action=expert)
-                if rng.random() < premature_done_rate:
+                # always right after a put: the minimal pair to the episode's end, where a put came last too
+                drawn = rng.random() < premature_done_rate
+                if drawn or (hist and hist[-1].split(" ", 1)[0] in PUT_VERBS):
                     sim = similarity(natural(expert), [natural(None)])[0]
                     row(DONE, 1, similarity_score(float(sim)), "suboptimal", "premature_done")
+                wrong = wrong_put_branch(env, obs, expert, ep.goal, rng)
+                if wrong is not None:  # stopping after a put on the wrong destination fails the episode
+                    snap = env.state
+                    env.restore(wrong.state)
+                    row(DONE, 1, WRONG_PUT_DONE_SCORE, "suboptimal", "done_after_wrong_put", obs_=env.observe(),
+                        done=wrong.done)
+                    env.restore(snap)
                 for kind, text, judged_obs, done in hard_negatives(env, obs, expert, rng, negatives_per_state, stats):
                     # below 3: syntax errors lowest, precondition violations just under the suboptimal band
                     row(text, 0, 0.0 if kind in ("malformed", "unknown_id") else 1.0 + rng.random(), "hard_negative", kind,

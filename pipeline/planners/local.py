@@ -6,6 +6,8 @@ writes the next action in short form (`putin plate(1001) sink(231)`). Candidates
 beam search with their summed log-probabilities; greedy beam search is deterministic.
 A policy that cannot read feedback still honours it in the one way it can: actions named in
 the rejection feedback are excluded from the candidates of that step.
+Node ids reach the policy renumbered by order of first mention (`anonymize_ids`), so that an id
+is a pointer within the prompt and not a fact about one apartment.
 """
 from __future__ import annotations
 
@@ -36,7 +38,7 @@ class CheckpointError(RuntimeError):
     pass
 
 
-MAX_ID_TOKEN = 1000  # every node id below this is one token, seen in training or not (apartment ids stay < 500)
+MAX_ID_TOKEN = 1000  # every number below this is one token (ids are renumbered by first mention, see anonymize_ids)
 
 
 def build_tokenizer(texts: list[str]) -> PreTrainedTokenizerFast:
@@ -59,6 +61,30 @@ def detokenize(tokens: list[str]) -> str:
 
 def prompt_text(ctx: PlannerContext) -> str:
     return render_state(ctx.goal_text, ctx.observation, ctx.history, ctx.goal_classes) + SEP
+
+
+# The policy learned what an id *is* in the train apartments (its embedding), and in held-out apartments the
+# same numbers name other objects: with real ids, the expert's put was among its 4 candidates in 0 of 68 put
+# steps of Novel Scenes' held-out apartments, against 79-98% in its train apartments (measured).
+ID_SCHEME = "ids-by-first-mention-v1"  # stored with the checkpoint; a policy trained on real ids is refused
+_ID = re.compile(r"\((\d+)\)")
+
+
+def anonymize_ids(text: str) -> tuple[str, dict[int, int]]:
+    """Every `(id)` renumbered by order of first mention (the goal's targets come first), and the real id
+    of each number. The same scene under other ids reads the same."""
+    number: dict[int, int] = {}
+    out = _ID.sub(lambda m: f"({number.setdefault(int(m.group(1)), len(number))})", text)
+    return out, {n: i for i, n in number.items()}
+
+
+def restore_ids(text: str, real: dict[int, int]) -> str:
+    """The inverse of `anonymize_ids` on the policy's output (a number not in the prompt is left as written)."""
+    return _ID.sub(lambda m: f"({real.get(int(m.group(1)), int(m.group(1)))})", text)
+
+
+def policy_prompt(ctx: PlannerContext) -> tuple[str, dict[int, int]]:
+    return anonymize_ids(prompt_text(ctx))
 
 
 @dataclass
@@ -115,7 +141,7 @@ def train_local_planner(train: list[TrainExample], val: list[TrainExample], para
     val_loss = float(trainer.evaluate()["eval_loss"]) if len(val_ds) else float("nan")
     model.save_pretrained(out_dir)
     tokenizer.save_pretrained(out_dir)
-    meta = {"rendering": RENDERING_VERSION, "train_examples": len(train), "val_examples": len(val),
+    meta = {"rendering": RENDERING_VERSION, "ids": ID_SCHEME, "train_examples": len(train), "val_examples": len(val),
             "train_seconds": round(seconds, 1), "val_loss": round(val_loss, 4), "parameters": model.num_parameters(),
             "config": params.model_dump()}
     (out_dir / META_FILE).write_text(json.dumps(meta, indent=2) + "\n")
@@ -218,6 +244,9 @@ class LocalPlanner:
         except json.JSONDecodeError as e:
             raise CheckpointError(f"{meta_path}: corrupt ({e})") from None
         check_rendering(meta.get("rendering"), str(model_dir))
+        if meta.get("ids") != ID_SCHEME:
+            raise CheckpointError(f"{meta_path}: trained on node ids {meta.get('ids', 'as in the scene')!r}, this code "
+                                  f"writes {ID_SCHEME!r} (retrain it: `dvc repro train_planner`)")
         try:
             self.tokenizer = PreTrainedTokenizerFast.from_pretrained(model_dir, local_files_only=True)
             self.model = GPT2LMHeadModel.from_pretrained(model_dir, local_files_only=True).eval()
@@ -253,10 +282,12 @@ class LocalPlanner:
         k = 2 * max(n, self.num_beams) + len(rejected)  # grounding merges beams that differ only in a name
         start = time.perf_counter()
         known = ctx.observation.known()
-        beams = self._beams(prompt_text(ctx), k, frozenset(known))
+        prompt, real = policy_prompt(ctx)
+        beams = self._beams(prompt, k, frozenset(n for n, i in real.items() if i in known))
         self.usage.add(0, 0, time.perf_counter() - start)
         out, seen = [], set()
         for text, logprob in beams:
+            text = restore_ids(text, real)
             if text == DONE_TEXT:  # the policy says the task is finished
                 if DONE_TEXT not in seen:
                     seen.add(DONE_TEXT)
@@ -280,7 +311,9 @@ class LocalPlanner:
     def propose_batch(self, ctxs: list[PlannerContext]) -> list[Candidate]:
         """Greedy top-1 proposals for many contexts in one left-padded generate call (throughput)."""
         limit = self.model.config.n_positions - self.max_new_tokens
-        enc = [self.tokenizer(prompt_text(c), add_special_tokens=False)["input_ids"][-limit:] for c in ctxs]
+        prompts = [policy_prompt(c) for c in ctxs]
+        enc = [self.tokenizer(p, add_special_tokens=False)["input_ids"][-limit:] for p, _ in prompts]
+        visible = [{n for n, i in real.items() if i in c.observation.known()} for c, (_, real) in zip(ctxs, prompts)]
         width = max(len(e) for e in enc)
         pad = self.tokenizer.pad_token_id
         ids = torch.tensor([[pad] * (width - len(e)) + e for e in enc])
@@ -288,12 +321,12 @@ class LocalPlanner:
         start = time.perf_counter()
         with torch.no_grad():
             out = self.model.generate(ids, attention_mask=mask, max_new_tokens=self.max_new_tokens, do_sample=False,
-                                      logits_processor=LogitsProcessorList([GroundedActionLogitsProcessor(self.tokenizer, enc, width, [set(c.observation.known()) for c in ctxs])]),
+                                      logits_processor=LogitsProcessorList([GroundedActionLogitsProcessor(self.tokenizer, enc, width, visible)]),
                                       eos_token_id=self.tokenizer.eos_token_id, pad_token_id=pad)
         self.usage.add(0, 0, time.perf_counter() - start)
         result = []
-        for ctx, seq in zip(ctxs, out[:, width:]):
-            text = detokenize(self.tokenizer.convert_ids_to_tokens(seq.tolist()))
+        for ctx, (_, real), seq in zip(ctxs, prompts, out[:, width:]):
+            text = restore_ids(detokenize(self.tokenizer.convert_ids_to_tokens(seq.tolist())), real)
             try:
                 action = ground(parse_action(text, ctx.observation.known()), ctx.observation.known())
                 result.append(Candidate(short_action(action), action))
@@ -324,7 +357,9 @@ def demonstrations(episodes, max_examples: int | None = None) -> list[TrainExamp
     for ep in episodes:
         for step in expert_steps(ep):
             ctx = PlannerContext(ep.goal, ep.goal_text, step.observation, step.history, [], ep.goal_classes())
-            out.append(TrainExample(prompt_text(ctx), short_action(step.action) if step.action else DONE))
+            text, _ = anonymize_ids(prompt_text(ctx) + (short_action(step.action) if step.action else DONE))
+            prompt, _, target = text.rpartition(SEP)
+            out.append(TrainExample(prompt + SEP, target))
     if max_examples is not None and len(out) > max_examples:
         import random
         out = random.Random(0).sample(out, max_examples)

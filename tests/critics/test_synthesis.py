@@ -30,7 +30,9 @@ def test_parts_and_ranges(data):
     # every (state, expert action): walk to the kitchen, open, 4 per plate; and the stop signal at each episode's end
     assert stats.rows_by_kind["expert"] == (1 + 2 + 2 * 4) + (1 + 4) + 2 and stats.final_states == 2
     done = df[df.action == "done"]
-    assert list(done.kind) == ["expert", "expert"] and (done.score == 10).all() and (done.perturbation == "done").all()
+    assert (done[done.kind == "expert"].perturbation == "done").sum() == 2 and (done[done.kind == "expert"].score == 10).all()
+    assert set(done[done.kind != "expert"].perturbation) <= {"premature_done", "done_after_wrong_put"}
+    assert (done[done.kind != "expert"].score < 9).all()
 
 
 def test_premature_stop_signal_rows_are_scored_like_other_suboptimal_rows(similarity):
@@ -42,6 +44,30 @@ def test_premature_stop_signal_rows_are_scored_like_other_suboptimal_rows(simila
     assert (early.kind == "suboptimal").all() and (early.feasible == 1).all()
     assert ((early.score >= 3) & (early.score < 9)).all()
     assert all(t.endswith(" || action: done") for t in early.text)  # the stop signal has no arguments to show
+
+
+def test_stop_rows_after_a_put_and_after_a_wrong_put(similarity):
+    """With no random draw, the stop signal is still judged right after each put that leaves the goal unmet,
+    and in a branch where the held plate went onto another surface instead (scored at the band's floor)."""
+    ep = kitchen_episode(2, "puts")
+    df, _ = synthesize([ep], "train", None, seed=0, negatives_per_state=0, suboptimal_per_state=0,
+                       premature_done_rate=0.0, similarity=similarity, progress=False)
+    early = df[df.perturbation == "premature_done"]
+    assert len(early) == 1 and early.text.iloc[0].endswith("putin plate(901) microwave(297) || action: done")
+    wrong = df[df.perturbation == "done_after_wrong_put"]
+    assert len(wrong) == 2 and (wrong.score == 3.0).all() and (wrong.feasible == 1).all()
+    for text in wrong.text:
+        last = text.split("history: ")[1].split(" || ")[0].split(" ; ")[-1]
+        put = parse_action(last)
+        assert put.verb in ("PUTIN", "PUTBACK") and put.args[0][0] == "plate" and put.args[1][1] != 297
+    # the branch was really reached: replaying the wrong put after the expert's steps executes, goal unmet
+    for step in expert_steps(ep, include_final=False):
+        if step.action.verb == "PUTIN":
+            last = [t for t in wrong.text if f"plate({step.action.args[0][1]})" in t.split(" || ")[0].split(" ; ")[-1]]
+            put = parse_action(last[0].split("history: ")[1].split(" || ")[0].split(" ; ")[-1])
+            snap = step.env.state
+            assert step.env.step(put).executed and not ep.goal.holds(step.env.state)
+            step.env.restore(snap)
 
 
 def test_every_perturbation_kind_is_rejected_by_the_simulator():
@@ -96,7 +122,7 @@ def test_suboptimal_rows_are_feasible_in_the_simulator(data):
     for ep in eps:
         for step in expert_steps(by_id[ep.episode_id], include_final=False):
             prefix = render_critic_input(ep.goal_text, step.observation, step.history, "", ep.goal_classes())
-            rows = df[(df.episode_id == ep.episode_id) & (df.kind == "suboptimal")]
+            rows = df[(df.episode_id == ep.episode_id) & (df.kind == "suboptimal") & (df.action != "done")]  # stop: always feasible
             for _, r in rows.iterrows():
                 if r.text.startswith(prefix.rsplit(" || action: ", 1)[0] + " || action: "):
                     assert step.env.is_feasible(parse_action(r.action)), r.action

@@ -5,7 +5,8 @@ import pytest
 
 from pipeline.config import LocalPlannerParams
 from pipeline.planners.base import PlannerContext
-from pipeline.planners.local import CheckpointError, LocalPlanner, build_tokenizer, demonstrations, detokenize, train_local_planner
+from pipeline.planners.local import (CheckpointError, LocalPlanner, anonymize_ids, build_tokenizer, demonstrations, detokenize,
+                                     restore_ids, train_local_planner)
 from pipeline.text import RENDERING_VERSION, RenderingMismatch
 from tests.fixtures import kitchen_episode
 
@@ -24,7 +25,20 @@ def test_demonstrations_cover_every_step_and_done():
     ep = kitchen_episode(1)
     ex = demonstrations([ep])
     assert len(ex) == len(ep.expert_plan) + 1
-    assert ex[0].target == "walk dining_room(201)" and ex[-1].target == "done"
+    assert ex[-1].target == "done" and ex[0].target.startswith("walk dining_room(")
+    # ids are renumbered by first mention, jointly over the prompt and the target
+    number = {int(m) for m in __import__("re").findall(r"\((\d+)\)", ex[0].prompt + ex[0].target)}
+    assert number == set(range(len(number)))
+    assert f"dining_room({ex[0].target.split('(')[1]}" in ex[0].prompt
+
+
+def test_anonymized_ids_are_pointers_within_the_text():
+    text = "goal: put 1 plate inside the microwave(297) | room: kitchen(201) | see: plate(901)[on counter(230)] microwave(297)"
+    anon, real = anonymize_ids(text)
+    assert anon == "goal: put 1 plate inside the microwave(0) | room: kitchen(1) | see: plate(2)[on counter(3)] microwave(0)"
+    assert restore_ids("putin plate(2) microwave(0)", real) == "putin plate(901) microwave(297)"
+    shifted = __import__("re").sub(r"\((\d+)\)", lambda m: f"({int(m.group(1)) + 77})", text)
+    assert anonymize_ids(shifted)[0] == anon  # the same scene under other ids reads the same
 
 
 def test_detokenize_joins_ids():
@@ -54,6 +68,28 @@ def test_trained_policy_imitates_and_returns_ranked_candidates(trained):
     assert cands[0].text not in [c.text for c in planner.propose(ctx, 3)]
 
 
+def test_proposals_do_not_depend_on_the_scene_s_id_numbers(trained):
+    """The held-out apartments number their objects differently: a scene whose every id is shifted gets
+    the same proposals, shifted."""
+    from dataclasses import replace
+
+    out, _, episodes = trained
+    planner = LocalPlanner(out, num_beams=4)
+    ep = episodes[1]
+    _, obs = ep.make_env()
+    s = lambda i: i + 40  # noqa: E731
+    moved = replace(obs, room=(obs.room[0], s(obs.room[1])), rooms=tuple((n, s(i)) for n, i in obs.rooms),
+                    holding=tuple((n, s(i)) for n, i in obs.holding), close=frozenset(s(i) for i in obs.close),
+                    objects=tuple(replace(o, id=s(o.id), inside=tuple(map(s, o.inside)), on=tuple(map(s, o.on)))
+                                  for o in obs.objects))
+    shift = lambda text: __import__("re").sub(r"\((\d+)\)", lambda m: f"({s(int(m.group(1)))})", text)  # noqa: E731
+    here = planner.propose(PlannerContext(ep.goal, ep.goal_text, obs, [], [], ep.goal_classes()), 3)
+    there = planner.propose(PlannerContext(ep.goal, shift(ep.goal_text), moved, [], [], ep.goal_classes()), 3)
+    assert len(here) == 3 and [c.logprob for c in there] == pytest.approx([c.logprob for c in here])
+    assert [c.text for c in there] == [shift(c.text) for c in here]
+    assert any(c.action is not None for c in there)  # grounded back to the shifted scene's objects
+
+
 def test_policy_solves_a_training_episode_closed_loop(trained):
     out, _, episodes = trained
     planner = LocalPlanner(out)
@@ -71,15 +107,20 @@ def test_policy_solves_a_training_episode_closed_loop(trained):
 
 
 def test_checkpoint_errors(trained, tmp_path):
-    out, _, _ = trained
+    out, meta, _ = trained
     with pytest.raises(CheckpointError, match="planner_meta.json"):
         LocalPlanner(tmp_path)
     broken = tmp_path / "broken"
     broken.mkdir()
-    (broken / "planner_meta.json").write_text(json.dumps({"rendering": RENDERING_VERSION}))
+    (broken / "planner_meta.json").write_text(json.dumps({"rendering": RENDERING_VERSION, "ids": meta["ids"]}))
     (broken / "model.safetensors").write_bytes(b"garbage")
     with pytest.raises(CheckpointError, match="broken"):
         LocalPlanner(broken)
+    real_ids = tmp_path / "real_ids"  # a policy from before ids were renumbered
+    real_ids.mkdir()
+    (real_ids / "planner_meta.json").write_text(json.dumps({"rendering": RENDERING_VERSION}))
+    with pytest.raises(CheckpointError, match="node ids"):
+        LocalPlanner(real_ids)
     other = tmp_path / "other"
     other.mkdir()
     (other / "planner_meta.json").write_text(json.dumps({"rendering": "some-other-v0"}))
