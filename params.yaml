@@ -116,6 +116,10 @@ evaluation:
   fallback: best_rejected
   sim_feedback: true  # DDCG and DGAP read the simulator's failure of their last action (pipeline/agents/ddcg.py)
   judge_stop: true  # their critics judge the planner's stop signal like an action
+  stop_tau:  # the score the stop needs besides tau (empty: tau alone); the tune stage picks one of the grid
+  stop_tau_grid:  # searched last, above the tuned tau (DGAP's stop bar too)
+  - 7.0
+  - 9.0
   selection: argmax
   tau_grid:
   - 4.0

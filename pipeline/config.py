@@ -161,6 +161,8 @@ class EvaluationParams(Section):
     fallback: Literal["best_rejected", "stop"] = "best_rejected"
     sim_feedback: bool = True  # DDCG, its ablations and DGAP read their last action's simulator failure (ddcg.py)
     judge_stop: bool = True  # their critics judge the planner's stop signal like an action (ddcg.py)
+    stop_tau: float | None = None  # the score a stop needs besides tau (None: tau alone); the tune stage sets it
+    stop_tau_grid: list[float] = Field(default_factory=lambda: [7.0, 9.0])  # searched last, above the tuned tau
     selection: Literal["argmax", "sample"] = "argmax"
     tau_grid: list[float] = Field(default_factory=lambda: [3.0, 5.0, 7.0, 8.0, 9.0])
     beta_grid: list[float] = Field(default_factory=lambda: [0.5, 1.0, 2.0, 5.0])

@@ -128,18 +128,21 @@ class DGAPAgent(GuidedAgent):
         accepted, feedback = [], []
         for e, s in zip(pool, q):
             e.quality = e.rec.quality = float(s)
-            if s >= self.threshold:
+            if s >= self.bar(e, self.threshold):
                 accepted.append(e)
             else:
                 e.rec.verdict = "low_score"
-                feedback.append(f"low score ({s:.1f} < {self.threshold:g}): {self.action_text(e.cand)}")
+                feedback.append(f"low score ({s:.1f} < {self.bar(e, self.threshold):g}): {self.action_text(e.cand)}")
         return accepted, feedback
 
     def log_weight(self, e: Entry) -> float:
         return e.quality  # argmax: the best-scored; 'sample': softmax over scores
 
     def fallback_pick(self, rejected):
-        best = max(rejected, key=lambda e: (e.quality, e.logprob, -e.order))
+        eligible = [e for e in rejected if self.fallback_eligible(e)]
+        if not eligible:
+            return None, "the only proposal was the stop signal, refused"
+        best = max(eligible, key=lambda e: (e.quality, e.logprob, -e.order))
         return best, f"the rejected proposal with the highest score ({best.quality:.1f})"
 
 

@@ -85,7 +85,7 @@ class GuidedAgent(AgentBase):
 
     def __init__(self, planner, *, n_candidates: int = 4, max_retries: int = 5, fallback: str = "best_rejected",
                  selection: str = "argmax", widen_on_retry: bool = False, patience: int = 2, sim_feedback: bool = True,
-                 judge_stop: bool = True, timeout_s: float | None = None):
+                 judge_stop: bool = True, stop_tau: float | None = None, timeout_s: float | None = None):
         super().__init__(planner, timeout_s=timeout_s)
         if fallback not in ("best_rejected", "stop"):
             raise ValueError(f"fallback must be 'best_rejected' or 'stop', got {fallback!r}")
@@ -96,6 +96,7 @@ class GuidedAgent(AgentBase):
         self.n, self.max_retries, self.fallback = n_candidates, max_retries, fallback
         self.selection, self.widen, self.patience = selection, widen_on_retry, patience
         self.sim_feedback, self.judge_stop = bool(sim_feedback), bool(judge_stop)
+        self.stop_tau = None if stop_tau is None else float(stop_tau)
         self._idle = 0
         self._sent: Candidate | None = None
         self._memory = FailureMemory()  # stays empty without sim_feedback
@@ -115,6 +116,15 @@ class GuidedAgent(AgentBase):
             return Decision(stop="planner_stop", reason=reason or "the critics passed the planner's stop signal")
         self._sent = c
         return Decision(action=send_top(c), reason=reason)
+
+    def bar(self, e: Entry, threshold: float) -> float:
+        """The score candidate `e` needs: `threshold`, or for the stop signal at least `stop_tau` (success is
+        checked after every step, so a stop only ends an unfinished episode; C_F passes every stop)."""
+        return max(threshold, self.stop_tau) if self.stop_tau is not None and is_stop(e.cand) else threshold
+
+    def fallback_eligible(self, e: Entry) -> bool:
+        """A stop refused by `stop_tau` is never the fallback: that would end the episode all the same."""
+        return self.stop_tau is None or not is_stop(e.cand)
 
     # -- hooks --------------------------------------------------------------------------------
     def judge(self, ctx: PlannerContext, pool: list[Entry], rec: StepRecord) -> tuple[list[Entry], list[str]]:
@@ -233,11 +243,11 @@ class DDCGAgent(GuidedAgent):
         accepted = []
         for e, s in zip(safe, q):
             e.quality = e.rec.quality = float(s)
-            if s >= self.tau:
+            if s >= self.bar(e, self.tau):
                 accepted.append(e)
             else:
                 e.rec.verdict = "low_quality"
-                feedback.append(f"low quality (score {s:.1f} < {self.tau:g}): {self.action_text(e.cand)}")
+                feedback.append(f"low quality (score {s:.1f} < {self.bar(e, self.tau):g}): {self.action_text(e.cand)}")
         return accepted, feedback
 
     def log_weight(self, e: Entry) -> float:
@@ -245,7 +255,7 @@ class DDCGAgent(GuidedAgent):
         return e.logprob + (e.quality / self.beta if self.use_cq and e.quality is not None else 0.0)
 
     def fallback_pick(self, rejected):
-        eligible = [e for e in rejected if e.passed_cf and e.quality is not None]
+        eligible = [e for e in rejected if e.passed_cf and e.quality is not None and self.fallback_eligible(e)]
         if not eligible:
             return None, "no proposal passed C_F, and a C_F-rejected action is never sent"
         best = max(eligible, key=lambda e: (e.quality, e.logprob, -e.order))

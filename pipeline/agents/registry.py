@@ -23,16 +23,18 @@ def _critic(critics: dict, name: str, method: str, needed: bool = True):
 
 
 def make_agent(method: str, planner, critics: dict | None, params, *, tau: float | None = None, beta: float | None = None,
-               dgap_threshold: float | None = None, n_candidates: int | None = None, timeout_s: float | None = None,
+               dgap_threshold: float | None = None, dgap_stop_tau: float | None = None, n_candidates: int | None = None,
+               timeout_s: float | None = None,
                **method_kwargs) -> Agent:
     """Build one agent.
 
     planner: a pipeline.planners.base.Planner. critics: {'feasibility': C_F, 'quality': C_Q,
     'dgap': DGAP's regressor}, only those the method uses are required. params: the evaluation
     section (pipeline.config.EvaluationParams) or the whole Params: max_retries, fallback,
-    selection, sim_feedback, judge_stop, feasibility_threshold; planner_timeout_s where present; num_candidates from
+    selection, sim_feedback, judge_stop, stop_tau, feasibility_threshold; planner_timeout_s where present; num_candidates from
     params.planner when the whole Params is given (else n_candidates, default 4).
-    tau, beta (DDCG), dgap_threshold (DGAP, default tau) are chosen on validation by the caller.
+    tau, beta (DDCG), dgap_threshold (DGAP, default tau) and dgap_stop_tau (DGAP's bar for the stop signal;
+    DDCG's is params' stop_tau) are chosen on validation by the caller.
     method_kwargs go to the agent's constructor (e.g. n_plans for tree_planner).
     """
     if method not in METHODS:
@@ -46,13 +48,15 @@ def make_agent(method: str, planner, critics: dict | None, params, *, tau: float
     tau = DEFAULT_TAU if tau is None else float(tau)
     beta = DEFAULT_BETA if beta is None else float(beta)
     guided = dict(n_candidates=n, max_retries=ev.max_retries, fallback=ev.fallback, selection=ev.selection,
-                  sim_feedback=ev.sim_feedback, judge_stop=ev.judge_stop, timeout_s=timeout)
+                  sim_feedback=ev.sim_feedback, judge_stop=ev.judge_stop, stop_tau=getattr(ev, "stop_tau", None),
+                  timeout_s=timeout)
 
     if method == "lid":
         return LIDAgent(planner, timeout_s=timeout, **method_kwargs)
     if method == "inner_monologue":
         return InnerMonologueAgent(planner, n_candidates=n, timeout_s=timeout, **method_kwargs)
     if method == "dgap":
+        guided["stop_tau"] = dgap_stop_tau
         return DGAPAgent(planner, _critic(critics, "dgap", method), threshold=tau if dgap_threshold is None else dgap_threshold,
                          **guided, **method_kwargs)
     if method == "progprompt":

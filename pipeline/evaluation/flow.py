@@ -30,35 +30,44 @@ def best_setting(scores: dict[float, tuple[float, float]], prefer: str) -> float
 
 
 def make_spec(params: Params, planner_dir: str, critic_dirs: dict[str, str], tau: float, beta: float,
-              dgap_threshold: float | None = None, feasibility_threshold: float | None = None) -> EvalSpec:
-    """feasibility_threshold: C_F's, as tuned (None: params.evaluation.feasibility_threshold)."""
+              dgap_threshold: float | None = None, feasibility_threshold: float | None = None,
+              stop_tau: float | None = None, dgap_stop_tau: float | None = None) -> EvalSpec:
+    """feasibility_threshold: C_F's, as tuned (None: params.evaluation.feasibility_threshold); stop_tau: the
+    score the stop signal needs, as tuned (None: params.evaluation.stop_tau)."""
     evaluation = params.evaluation.model_dump()
     if feasibility_threshold is not None:
         evaluation["feasibility_threshold"] = float(feasibility_threshold)
+    if stop_tau is not None:
+        evaluation["stop_tau"] = float(stop_tau)
     return EvalSpec(params.planner.backend.model_dump(), planner_dir, params.planner.num_candidates, dict(critic_dirs),
-                    evaluation, tau, beta, dgap_threshold, params.critics.scoring.model_dump())
+                    evaluation, tau, beta, dgap_threshold, params.critics.scoring.model_dump(), dgap_stop_tau=dgap_stop_tau)
 
 
 @flow(name="tune-tau-beta", log_prints=False, persist_result=False)
 def tune_flow(params: Params, episodes_dir: str, planner_dir: str, critic_dirs: dict[str, str], records_dir: str,
               report_path: str, curve_path: str) -> dict:
-    """Choose tau (C_Q threshold), then beta (Eq. 3 temperature), then C_F's threshold, one after the other, by
-    DDCG's SR on validation episodes (ties broken by goal progress); tau and beta are searched at
-    params.evaluation.feasibility_threshold."""
+    """Choose tau (C_Q threshold), then beta (Eq. 3 temperature), then C_F's threshold, then the stop signal's
+    own bar (stop_tau), one after the other, by DDCG's SR on validation episodes (ties broken by goal progress);
+    tau and beta are searched at params.evaluation.feasibility_threshold. DGAP's threshold and stop bar get the
+    same searches."""
     ev = params.evaluation
     rows = {"validation": _rows(episodes_dir, "validation", ev.validation_episodes)}
     curve = []
 
-    def score_at(tau: float, beta: float, method: str = "ddcg", threshold: float | None = None) -> tuple[float, float]:
+    def score_at(tau: float, beta: float, method: str = "ddcg", threshold: float | None = None,
+                 stop_tau: float | None = None) -> tuple[float, float]:
         """(SR, goal progress) on validation: with a weak planner SR ties at 0 across the grid, and
         the share of goal conditions reached still tells the thresholds apart."""
         threshold = ev.feasibility_threshold if threshold is None else threshold
-        spec = make_spec(params, planner_dir, critic_dirs, tau, beta, dgap_threshold=tau, feasibility_threshold=threshold)
-        name = f"tau{tau:g}_beta{beta:g}" + ("" if threshold == ev.feasibility_threshold else f"_cf{threshold:g}")
+        spec = make_spec(params, planner_dir, critic_dirs, tau, beta, dgap_threshold=tau, feasibility_threshold=threshold,
+                         stop_tau=stop_tau, dgap_stop_tau=stop_tau)
+        name = (f"tau{tau:g}_beta{beta:g}" + ("" if threshold == ev.feasibility_threshold else f"_cf{threshold:g}")
+                + ("" if stop_tau is None else f"_stop{stop_tau:g}"))
         paths = run_jobs([(method, "validation")], rows, spec, Path(records_dir) / name,
                          task_runner=ev.task_runner, workers=ev.workers, dask_address=ev.dask_address)
         s = summarize(read_records(paths[(method, "validation")]))
-        curve.append({"method": method, "tau": tau, "beta": beta, "feasibility_threshold": threshold, "sr": s["sr"],
+        curve.append({"method": method, "tau": tau, "beta": beta, "feasibility_threshold": threshold,
+                      "stop_tau": stop_tau if stop_tau is not None else ev.stop_tau, "sr": s["sr"],
                       "goal_progress": s["goal_progress"], "exec_step": s["exec_step"], "mean_steps": s["mean_steps"]})
         return s["sr"], s["goal_progress"] or 0.0
 
@@ -75,12 +84,25 @@ def tune_flow(params: Params, episodes_dir: str, planner_dir: str, critic_dirs: 
         if th != ev.feasibility_threshold:
             cf_score[th] = score_at(best_tau, best_beta, threshold=th)
     best_cf = best_setting(cf_score, "low")
-    # DGAP's single-score threshold gets the same search, so the baseline is tuned as fairly as DDCG
+    # last, the stop's own bar: stop_tau at or below tau changes nothing, so that case is the baseline
+    stop_score = {best_tau: cf_score[best_cf]}
+    for st in ev.stop_tau_grid:
+        if st > best_tau:
+            stop_score[st] = score_at(best_tau, best_beta, threshold=best_cf, stop_tau=st)
+    best_stop = best_setting(stop_score, "low")
+    # DGAP's single-score threshold gets the same searches, so the baseline is tuned as fairly as DDCG
     dgap_score = {t: score_at(t, best_beta, "dgap") for t in ev.tau_grid}
     best_dgap = best_setting(dgap_score, "low")
-    result = {"tau": best_tau, "beta": best_beta, "feasibility_threshold": best_cf, "validation_sr": cf_score[best_cf][0],
-              "validation_goal_progress": cf_score[best_cf][1],
-              "dgap_threshold": best_dgap, "dgap_validation_sr": dgap_score[best_dgap][0],
+    dgap_stop_score = {best_dgap: dgap_score[best_dgap]}
+    for st in ev.stop_tau_grid:
+        if st > best_dgap:
+            dgap_stop_score[st] = score_at(best_dgap, best_beta, "dgap", stop_tau=st)
+    best_dgap_stop = best_setting(dgap_stop_score, "low")
+    result = {"tau": best_tau, "beta": best_beta, "feasibility_threshold": best_cf,
+              "stop_tau": best_stop if best_stop > best_tau else None, "validation_sr": stop_score[best_stop][0],
+              "validation_goal_progress": stop_score[best_stop][1],
+              "dgap_threshold": best_dgap, "dgap_stop_tau": best_dgap_stop if best_dgap_stop > best_dgap else None,
+              "dgap_validation_sr": dgap_stop_score[best_dgap_stop][0],
               "validation_episodes": len(rows["validation"]), "curve": curve}
     Path(curve_path).parent.mkdir(parents=True, exist_ok=True)
     pd.DataFrame(curve).to_csv(curve_path, index=False)
@@ -95,7 +117,7 @@ def evaluate_flow(params: Params, methods: list[str], splits: list[str], episode
     ev = params.evaluation
     rows = {s: _rows(episodes_dir, s, ev.episodes_per_split) for s in splits}
     spec = make_spec(params, planner_dir, critic_dirs, tuning["tau"], tuning["beta"], tuning.get("dgap_threshold"),
-                     tuning.get("feasibility_threshold"))
+                     tuning.get("feasibility_threshold"), tuning.get("stop_tau"), tuning.get("dgap_stop_tau"))
     jobs = [(m, s) for m in methods for s in splits]
     paths = run_jobs(jobs, rows, spec, records_dir, task_runner=ev.task_runner, workers=ev.workers, dask_address=ev.dask_address)
     return {f"{m}/{s}": str(p) for (m, s), p in paths.items()}

@@ -40,6 +40,7 @@ class EvalSpec:
     dgap_threshold: float | None = None  # None: tau
     scoring: dict = field(default_factory=dict)  # CriticScoringParams dump (batching, int8, cache)
     torch_threads: int = 1
+    dgap_stop_tau: float | None = None  # DGAP's bar for the stop signal, tuned like evaluation.stop_tau is for DDCG
 
 
 def episode_seed(seed: int, method: str, episode_id: str) -> int:
@@ -107,6 +108,7 @@ def run_episodes(spec: EvalSpec, method: str, rows: list[dict], key: str = "") -
     ev = EvaluationParams(**spec.evaluation)
     kwargs = {"n_plans": ev.tree_planner_plans} if method == "tree_planner" else {}
     agent = make_agent(method, planner, critics, ev, tau=spec.tau, beta=spec.beta, dgap_threshold=spec.dgap_threshold,
+                       dgap_stop_tau=spec.dgap_stop_tau,
                        n_candidates=spec.num_candidates, **kwargs)
     out = []
     for row in rows:

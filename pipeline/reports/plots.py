@@ -19,6 +19,8 @@ def plot_sr_vs_tau(curve: pd.DataFrame, path: str | Path) -> None:
     fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.4), squeeze=False)
     if "method" not in curve:
         curve = curve.assign(method="ddcg")
+    if "stop_tau" in curve:  # the stop bar's search sits at the tuned tau: it is in tuning.json, not on this axis
+        curve = curve[curve["stop_tau"].isna()]
     if "feasibility_threshold" not in curve:  # curves written before C_F's threshold was tuned
         curve = curve.assign(feasibility_threshold=float("nan"))
     for ax, (col, ylabel) in zip(axes[0], panels):

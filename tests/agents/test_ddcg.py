@@ -250,3 +250,25 @@ def test_the_critics_judge_the_stop_signal_like_an_action(episode):
     rec = rollout(episode, agent, max_steps=70, seed=0, env=env)
     assert rec.stop_reason == "planner_stop" and rec.n_sent == 0
     assert [p.verdict for p in rec.step_records[0].proposals] == ["chosen", "not_chosen"]
+
+
+def test_stop_tau_refuses_a_stop_that_tau_alone_would_pass_and_it_is_never_the_fallback(episode):
+    """With stop_tau, "done" needs that score too (tau 5 would pass its 7): the next candidate runs instead. A
+    stop refused so is not the fallback either: with nothing else passing, nothing is sent and the episode
+    ends for lack of a feasible action, not by the planner's stop."""
+    env = VirtualHomeEnv()
+    early = ScriptedPlanner(table={(): [("done", -0.1), (EXPERT[0], -0.5)]})
+    agent, _ = _agent("ddcg", early, env, EvaluationParams(stop_tau=9.0), quality=TableQuality({"done": 7.0}), n_candidates=2)
+    first = rollout(episode, agent, max_steps=70, seed=0, env=env).step_records[0]
+    assert [p.verdict for p in first.proposals] == ["low_quality", "chosen"] and first.action == EXPERT[0]
+    only_stop = ScriptedPlanner(plan=[])  # "done" in every round
+    params = EvaluationParams(stop_tau=9.0, max_retries=1)
+    agent, _ = _agent("ddcg", only_stop, env, params, quality=TableQuality({"done": 7.0}))
+    rec = rollout(episode, agent, max_steps=70, seed=0, env=env)
+    assert rec.stop_reason == "no_feasible_action" and rec.n_sent == 0
+    assert all(s.fallback == "none_feasible" for s in rec.step_records)
+    # DGAP: the same bar on its single score, given as dgap_stop_tau
+    agent = make_agent("dgap", early, {"dgap": TableQuality({"done": 7.0})}, EvaluationParams(), tau=5.0,
+                       dgap_stop_tau=9.0, n_candidates=2)
+    first = rollout(episode, agent, max_steps=70, seed=0, env=env).step_records[0]
+    assert [p.verdict for p in first.proposals] == ["low_score", "chosen"] and first.action == EXPERT[0]
