@@ -64,7 +64,7 @@ def prompt_text(ctx: PlannerContext) -> str:
 
 
 # The policy learned what an id *is* in the train apartments (its embedding), and in held-out apartments the
-# same numbers name other objects: with real ids, the expert's put was among its 4 candidates in 0 of 68 put
+# same numbers name other objects: with real ids (12 epochs), the expert's put was among its 4 candidates in 4 of 68 put
 # steps of Novel Scenes' held-out apartments, against 79-98% in its train apartments (measured).
 ID_SCHEME = "ids-by-first-mention-v1"  # stored with the checkpoint; a policy trained on real ids is refused
 _ID = re.compile(r"\((\d+)\)")
