@@ -1,5 +1,6 @@
 """The `local` planner trains on expert demonstrations and proposes parsed candidates with log-probabilities."""
 import json
+import re
 
 import pytest
 
@@ -27,7 +28,7 @@ def test_demonstrations_cover_every_step_and_done():
     assert len(ex) == len(ep.expert_plan) + 1
     assert ex[-1].target == "done" and ex[0].target.startswith("walk dining_room(")
     # ids are renumbered by first mention, jointly over the prompt and the target
-    number = {int(m) for m in __import__("re").findall(r"\((\d+)\)", ex[0].prompt + ex[0].target)}
+    number = {int(m) for m in re.findall(r"\((\d+)\)", ex[0].prompt + ex[0].target)}
     assert number == set(range(len(number)))
     assert f"dining_room({ex[0].target.split('(')[1]}" in ex[0].prompt
 
@@ -37,7 +38,7 @@ def test_anonymized_ids_are_pointers_within_the_text():
     anon, real = anonymize_ids(text)
     assert anon == "goal: put 1 plate inside the microwave(0) | room: kitchen(1) | see: plate(2)[on counter(3)] microwave(0)"
     assert restore_ids("putin plate(2) microwave(0)", real) == "putin plate(901) microwave(297)"
-    shifted = __import__("re").sub(r"\((\d+)\)", lambda m: f"({int(m.group(1)) + 77})", text)
+    shifted = re.sub(r"\((\d+)\)", lambda m: f"({int(m.group(1)) + 77})", text)
     assert anonymize_ids(shifted)[0] == anon  # the same scene under other ids reads the same
 
 
@@ -82,7 +83,7 @@ def test_proposals_do_not_depend_on_the_scene_s_id_numbers(trained):
                     holding=tuple((n, s(i)) for n, i in obs.holding), close=frozenset(s(i) for i in obs.close),
                     objects=tuple(replace(o, id=s(o.id), inside=tuple(map(s, o.inside)), on=tuple(map(s, o.on)))
                                   for o in obs.objects))
-    shift = lambda text: __import__("re").sub(r"\((\d+)\)", lambda m: f"({s(int(m.group(1)))})", text)  # noqa: E731
+    shift = lambda text: re.sub(r"\((\d+)\)", lambda m: f"({s(int(m.group(1)))})", text)  # noqa: E731
     here = planner.propose(PlannerContext(ep.goal, ep.goal_text, obs, [], [], ep.goal_classes()), 3)
     there = planner.propose(PlannerContext(ep.goal, shift(ep.goal_text), moved, [], [], ep.goal_classes()), 3)
     assert len(here) == 3 and [c.logprob for c in there] == pytest.approx([c.logprob for c in here])
