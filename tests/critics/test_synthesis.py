@@ -46,6 +46,11 @@ def test_premature_stop_signal_rows_are_scored_like_other_suboptimal_rows(simila
     assert all(t.endswith(" || action: done") for t in early.text)  # the stop signal has no arguments to show
 
 
+def _last_in_history(critic_input: str) -> str:
+    """The last executed action named in a critic input's history."""
+    return critic_input.split("history: ")[1].split(" || ")[0].split(" ; ")[-1]
+
+
 def test_stop_rows_after_a_put_and_after_a_wrong_put(similarity):
     """With no random draw, the stop signal is still judged right after each put that leaves the goal unmet,
     and in a branch where the held plate went onto another surface instead (scored at the band's floor)."""
@@ -57,14 +62,13 @@ def test_stop_rows_after_a_put_and_after_a_wrong_put(similarity):
     wrong = df[df.perturbation == "done_after_wrong_put"]
     assert len(wrong) == 2 and (wrong.score == 3.0).all() and (wrong.feasible == 1).all()
     for text in wrong.text:
-        last = text.split("history: ")[1].split(" || ")[0].split(" ; ")[-1]
-        put = parse_action(last)
+        put = parse_action(_last_in_history(text))
         assert put.verb in ("PUTIN", "PUTBACK") and put.args[0][0] == "plate" and put.args[1][1] != 297
     # the branch was really reached: replaying the wrong put after the expert's steps executes, goal unmet
     for step in expert_steps(ep, include_final=False):
         if step.action.verb == "PUTIN":
-            last = [t for t in wrong.text if f"plate({step.action.args[0][1]})" in t.split(" || ")[0].split(" ; ")[-1]]
-            put = parse_action(last[0].split("history: ")[1].split(" || ")[0].split(" ; ")[-1])
+            put, = [parse_action(_last_in_history(t)) for t in wrong.text
+                    if f"plate({step.action.args[0][1]})" in _last_in_history(t)]
             snap = step.env.state
             assert step.env.step(put).executed and not ep.goal.holds(step.env.state)
             step.env.restore(snap)
