@@ -78,6 +78,7 @@ critics:
     max_train_rows: 3600  # C_F: more rows (its accuracy gates DDCG online); 5000 took 1087 s, over the 15-minute budget
     max_val_rows: 600
     evals_per_epoch: 1
+    class_balance: verb  # feasible rows of open/close/switch... weighted up to their verb's infeasible ones
   quality:
     backbone: minilm
     num_layers: 3

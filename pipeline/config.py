@@ -122,13 +122,16 @@ class CriticTrainParams(Section):
     max_train_rows: int | None = Field(2500, ge=10)  # stratified, seeded sample of the training rows (None: all)
     max_val_rows: int | None = Field(600, ge=10)  # validation rows used to choose the checkpoint (None: all)
     evals_per_epoch: int = Field(1, ge=1)  # validation passes per epoch; the best one's weights are kept
+    # C_F only. "verb": weight the rows so that, per verb, the feasible and infeasible rows carry equal weight
+    # (the synthesized data holds 3-10 infeasible `open`/`close`/`switchoff` rows per feasible one). "none": as sampled.
+    class_balance: Literal["none", "verb"] = "none"
 
 
 # Table 1 of the paper (RoBERTa-base, max length 256, lr 1e-5, AdamW, wd 0.01, warmup 0.1, batch 32, 5 epochs, seed 42),
 # on every synthesized row. The backbone name must resolve offline (a local directory or a cached hub model).
 TABLE1_TRAIN = dict(backbone="roberta-base", num_layers=None, max_length=256, learning_rate=1e-5, weight_decay=0.01,
                     warmup_ratio=0.1, batch_size=32, epochs=5.0, seed=42, max_train_rows=None, max_val_rows=None,
-                    evals_per_epoch=1)
+                    evals_per_epoch=1, class_balance="none")
 
 
 class CriticScoringParams(Section):

@@ -11,7 +11,7 @@ from pipeline.env.parser import ActionParseError, parse_action
 
 RENDERING_VERSION = "ddcg-text-v4"  # v4: goal targets named with their ids
 # What the critics read: the state text above plus the candidate's arguments as the agent sees them now.
-CRITIC_RENDERING_VERSION = RENDERING_VERSION + "+candidate-now-v1"
+CRITIC_RENDERING_VERSION = RENDERING_VERSION + "+candidate-now-v2"  # v2: near = within the simulator's reach
 HISTORY_SHOWN = 4  # recent executed actions kept in the text
 ACTION_SEP = " || action: "  # between the state and the candidate in a critic input
 NOW_SEP = " | now: "  # between the candidate and its arguments as seen now
@@ -60,7 +60,8 @@ def short_action(action: Action) -> str:
 
 def candidate_now(obs: Observation, action_text: str) -> str:
     """Each argument of the candidate as the agent sees it now: `cupboard(127)[open,near]`, `cup(5)[held]`,
-    `kitchen(11)[room]`, `cup(99)[unseen]`; "" when the text is not an action.
+    `kitchen(11)[room]`, `cup(99)[unseen]`; "" when the text is not an action. "near" is the simulator's
+    reach (`Observation.reach`), not the agent's own CLOSE edges that the state text tags.
 
     The same facts are in the state text, but finding the candidate's id among ~20 objects and reading its
     tags is what the 3-layer critics failed at: C_F passed `open` on an open container (p 0.65-0.69, the
@@ -80,7 +81,7 @@ def candidate_now(obs: Observation, action_text: str) -> str:
         elif i in rooms:
             tags = ["room", "here"] if i == obs.room[1] else ["room"]
         elif i in seen:
-            tags = [s.lower() for s in seen[i].states] + (["near"] if i in obs.close else ["far"])
+            tags = [s.lower() for s in seen[i].states] + (["near"] if i in obs.reach else ["far"])
         else:
             tags = ["unseen"]
         parts.append(f"{name}({i})[{','.join(tags)}]")

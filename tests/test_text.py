@@ -19,6 +19,14 @@ def test_each_argument_tagged_as_seen_now():
     assert candidate_now(OBS, "grab cup(6)") == "cup(6)[far]"
 
 
+def test_near_is_the_simulators_reach_not_only_the_agents_close_edges():
+    from dataclasses import replace
+
+    reach = replace(OBS, within_reach=frozenset({127, 6}))  # the cup sits on something the agent is close to
+    assert candidate_now(reach, "grab cup(6)") == "cup(6)[near]"
+    assert "cup(6)[near" not in render_critic_input("g", reach, [], "grab cup(6)").partition(" || ")[0]
+
+
 def test_text_that_is_not_an_action_gets_no_annotation():
     assert candidate_now(OBS, "close cup") == ""  # no id and no observation to resolve it: unparsable
     text = render_critic_input("goal: g", OBS, [], "__import__('os')")

@@ -187,10 +187,10 @@ class ProgPromptAgent(AgentBase):
             checks.append((f"{x[0]}({x[1]}) in hands", x[1] in held, [Action("WALK", (x,)), Action("GRAB", (x,))]))
         if verb in ("GRAB", "OPEN", "CLOSE", "SWITCHON", "SWITCHOFF"):
             x = action.args[0]
-            checks.append((f"close to {x[0]}({x[1]})", x[1] in obs.close, [Action("WALK", (x,))]))
+            checks.append((f"close to {x[0]}({x[1]})", x[1] in obs.reach, [Action("WALK", (x,))]))
         if verb in ("PUTIN", "PUTBACK"):
             y = action.args[1]
-            checks.append((f"close to {y[0]}({y[1]})", y[1] in obs.close, [Action("WALK", (y,))]))
+            checks.append((f"close to {y[0]}({y[1]})", y[1] in obs.reach, [Action("WALK", (y,))]))
             if verb == "PUTIN":
                 checks.append((f"{y[0]}({y[1]}) is opened", "CLOSED" not in states.get(y[1], ()), [Action("OPEN", (y,))]))
         for name, ok, recovery in checks:

@@ -48,7 +48,7 @@ def make_agent(method: str, planner, critics: dict | None, params, *, tau: float
     tau = DEFAULT_TAU if tau is None else float(tau)
     beta = DEFAULT_BETA if beta is None else float(beta)
     guided = dict(n_candidates=n, max_retries=ev.max_retries, fallback=ev.fallback, selection=ev.selection,
-                  sim_feedback=ev.sim_feedback, judge_stop=ev.judge_stop, stop_tau=getattr(ev, "stop_tau", None),
+                  sim_feedback=ev.sim_feedback, judge_stop=ev.judge_stop, stop_tau=ev.stop_tau,
                   timeout_s=timeout)
 
     if method == "lid":

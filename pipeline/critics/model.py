@@ -104,6 +104,7 @@ class CriticCollator:
     def __call__(self, rows: list[dict]) -> dict:
         masks = [r["candidate_mask"] for r in rows]
         labels = [r["labels"] for r in rows] if rows and "labels" in rows[0] else None
+        weights = [r["weights"] for r in rows] if rows and "weights" in rows[0] else None
         keep = [{k: v for k, v in r.items() if k in ("input_ids", "attention_mask", "token_type_ids")} for r in rows]
         batch = self.tokenizer.pad(keep, return_tensors="pt")
         width = batch["input_ids"].shape[1]
@@ -112,6 +113,8 @@ class CriticCollator:
                                                 for m in masks], dtype=torch.long)
         if labels is not None:
             batch["labels"] = torch.tensor(labels, dtype=torch.float32)
+        if weights is not None:
+            batch["weights"] = torch.tensor(weights, dtype=torch.float32)
         return batch
 
 
@@ -125,7 +128,7 @@ class CandidatePooledCritic(torch.nn.Module):
         self.dropout = torch.nn.Dropout(float(getattr(encoder.config, "hidden_dropout_prob", 0.1)))
         self.head = torch.nn.Linear(encoder.config.hidden_size, 1)
 
-    def forward(self, input_ids, attention_mask, candidate_mask, token_type_ids=None, labels=None):
+    def forward(self, input_ids, attention_mask, candidate_mask, token_type_ids=None, labels=None, weights=None):
         extra = {} if token_type_ids is None else {"token_type_ids": token_type_ids}
         states = self.encoder(input_ids=input_ids, attention_mask=attention_mask, **extra).last_hidden_state
         m = candidate_mask.unsqueeze(-1).to(states.dtype)
@@ -135,9 +138,10 @@ class CandidatePooledCritic(torch.nn.Module):
             return {"logits": logits}
         labels = labels.to(logits.dtype).view_as(logits)
         if self.kind == "feasibility":
-            loss = torch.nn.functional.binary_cross_entropy_with_logits(logits, labels)
+            loss = torch.nn.functional.binary_cross_entropy_with_logits(logits, labels, reduction="none")
         else:
-            loss = torch.nn.functional.mse_loss(logits, labels)
+            loss = torch.nn.functional.mse_loss(logits, labels, reduction="none")
+        loss = loss.mean() if weights is None else (loss * weights.to(loss.dtype).view_as(loss)).sum() / weights.sum()
         return {"loss": loss, "logits": logits}
 
     def save(self, out_dir: Path) -> None:
@@ -191,11 +195,38 @@ def labels_for(df: pd.DataFrame, kind: str) -> np.ndarray:
     return ((df["score"].to_numpy(np.float64) - center) / scale).astype(np.float32)
 
 
-def _dataset(df: pd.DataFrame, kind: str, tokenizer, max_length: int):
+def candidate_verb(text: str) -> str:
+    """The candidate's first word, lowercased ("" for none): `putin` for "... || action: putin cup(1) sink(2)"."""
+    words = text.partition(ACTION_SEP)[2].split(maxsplit=1)
+    return words[0].lower() if words else ""
+
+
+def row_weights(df: pd.DataFrame, kind: str, balance: str) -> np.ndarray | None:
+    """Loss weights, mean 1, or None for unweighted. balance="verb" (C_F): for a candidate verb with fewer
+    feasible than infeasible rows, its feasible rows are weighted up to the same total as its infeasible ones.
+
+    Only upwards, and only feasible rows: the synthesis draws 3 negatives per state, so `open`, `close` and
+    `switchoff` hold 3-10 infeasible rows per feasible one, while online most proposals of a good planner are
+    feasible and a rejected right action costs the episode more than a failed step."""
+    if balance == "none" or kind != "feasibility":
+        return None
+    if balance != "verb":
+        raise ValueError(f"unknown class_balance {balance!r}; expected 'none' or 'verb'")
+    verbs = df["text"].map(candidate_verb)
+    feasible = df["feasible"].to_numpy() == 1
+    n_feasible = verbs.map(verbs[feasible].value_counts()).fillna(0).to_numpy()
+    n_infeasible = verbs.map(verbs[~feasible].value_counts()).fillna(0).to_numpy()
+    w = np.where(feasible & (n_infeasible > n_feasible), n_infeasible / np.maximum(n_feasible, 1), 1.0)
+    return (w / w.mean()).astype(np.float32)
+
+
+def _dataset(df: pd.DataFrame, kind: str, tokenizer, max_length: int, weights: np.ndarray | None = None):
     from datasets import Dataset
 
-    ds = Dataset.from_pandas(pd.DataFrame({"text": df["text"].tolist(), "labels": labels_for(df, kind)}),
-                             preserve_index=False)
+    cols = {"text": df["text"].tolist(), "labels": labels_for(df, kind)}
+    if weights is not None:
+        cols["weights"] = weights
+    ds = Dataset.from_pandas(pd.DataFrame(cols), preserve_index=False)
 
     def tok(batch):
         enc = encode(tokenizer, batch["text"], max_length)
@@ -262,8 +293,9 @@ def train_critic(kind: str, train_df: pd.DataFrame, val_df: pd.DataFrame, params
 
     set_seed(params.seed)
     tokenizer, model = load_backbone(params, kind)
-    train_ds = _dataset(train, kind, tokenizer, params.max_length)
-    val_ds = _dataset(val, kind, tokenizer, params.max_length)
+    # validation is weighted alike, so the kept checkpoint is the best on the balanced loss
+    train_ds = _dataset(train, kind, tokenizer, params.max_length, row_weights(train, kind, params.class_balance))
+    val_ds = _dataset(val, kind, tokenizer, params.max_length, row_weights(val, kind, params.class_balance))
 
     out_dir = Path(out_dir)
     with atomic_path(out_dir) as tmp:

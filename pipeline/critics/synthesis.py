@@ -114,7 +114,7 @@ def perturbations(env: VirtualHomeEnv, obs: Observation, expert: Action, rng: ra
     held = [i for _, i in obs.holding]
     names = obs.known()
     visible = obs.by_id()
-    far = [o.id for o in obs.objects if o.id not in obs.close and o.id not in held]
+    far = [o.id for o in obs.objects if o.id not in obs.reach and o.id not in held]
     grabbable = _grabbable(env, obs)
     target = expert.args[-1] if expert.args else None
     # grab while far from it
@@ -124,7 +124,7 @@ def perturbations(env: VirtualHomeEnv, obs: Observation, expert: Action, rng: ra
         out.append(("grab_far", short_action(Action("GRAB", ((names[i], i),))), None))
     # both hands full: fill them in a simulated branch (or they are full now), then grab a third object, or
     # open something within reach: opening needs a free hand too (49 of DDCG's failed test steps)
-    close_grab = [i for i in grabbable if i in obs.close and i not in held]
+    close_grab = [i for i in grabbable if i in obs.reach and i not in held]
     branch, obs2 = None, obs
     if len(held) < 2 and (len(close_grab) >= 2 or (held and close_grab)):
         snap, done = env.state, []
@@ -141,7 +141,7 @@ def perturbations(env: VirtualHomeEnv, obs: Observation, expert: Action, rng: ra
         if rest:
             i = rng.choice(rest)
             out.append(("grab_hands_full", short_action(Action("GRAB", ((obs2.known()[i], i),))), branch))
-        closed2 = [o for o in _with_props(env, obs2, "CAN_OPEN") if "CLOSED" in o.states and o.id in obs2.close]
+        closed2 = [o for o in _with_props(env, obs2, "CAN_OPEN") if "CLOSED" in o.states and o.id in obs2.reach]
         if closed2:
             c = rng.choice(closed2)
             out.append(("open_hands_full", short_action(Action("OPEN", ((c.class_name, c.id),))), branch))
@@ -177,7 +177,7 @@ def perturbations(env: VirtualHomeEnv, obs: Observation, expert: Action, rng: ra
     # DDCG's failed test steps were `open` of an open container beside the agent)
     opened = [o for o in _with_props(env, obs, "CAN_OPEN") if "OPEN" in o.states]
     if opened:
-        c = rng.choice([o for o in opened if o.id in obs.close] or opened)
+        c = rng.choice([o for o in opened if o.id in obs.reach] or opened)
         out.append(("open_open", short_action(Action("OPEN", ((c.class_name, c.id),))), None))
     # the expert action again, right after it executed: the same words as the expert row, one step later
     # (open what was just opened, grab what was just grabbed, put what was just put); a failed action leaves the
@@ -189,11 +189,11 @@ def perturbations(env: VirtualHomeEnv, obs: Observation, expert: Action, rng: ra
         env.restore(snap)
     # verbs on objects that do not afford them (the simulator: "afford"): open a table or a room, grab a counter
     # (`putin` into a surface is not one: the simulator runs it)
-    unopenable = [o for o in obs.objects if o.id in obs.close and "CAN_OPEN" not in {p.name for p in env.node(o.id).properties}]
+    unopenable = [o for o in obs.objects if o.id in obs.reach and "CAN_OPEN" not in {p.name for p in env.node(o.id).properties}]
     if unopenable or obs.rooms:
         name, i = rng.choice([(o.class_name, o.id) for o in unopenable] or list(obs.rooms))
         out.append(("open_unopenable", short_action(Action("OPEN", ((name, i),))), None))
-    ungrabbable = [o for o in obs.objects if o.id in obs.close and o.id not in grabbable]
+    ungrabbable = [o for o in obs.objects if o.id in obs.reach and o.id not in grabbable]
     if ungrabbable:
         c = rng.choice(ungrabbable)
         out.append(("grab_ungrabbable", short_action(Action("GRAB", ((c.class_name, c.id),))), None))
@@ -245,7 +245,7 @@ def hard_negatives(env: VirtualHomeEnv, obs: Observation, expert: Action, rng: r
         judged_obs = env.observe()
         result, _ = env.simulate(text)
         env.restore(snap)
-        if result.executed:  # e.g. "far" objects the simulator's loose closeness rule still reaches
+        if result.executed:  # counted: a perturbation that does not break the rule it was meant to
             if stats is not None:
                 stats.perturbations_rejected_as_feasible[kind] += 1
             continue
@@ -270,7 +270,7 @@ def other_actions(env: VirtualHomeEnv, obs: Observation) -> list[Action]:
             acts.append(Action("SWITCHOFF" if "ON" in o.states else "SWITCHON", ((o.class_name, o.id),)))
     for _, h in obs.holding:
         for o in obs.objects:
-            if o.id in obs.close:
+            if o.id in obs.reach:
                 props = {p.name for p in env.node(o.id).properties}
                 if "SURFACES" in props:
                     acts.append(Action("PUTBACK", ((names[h], h), (o.class_name, o.id))))
@@ -287,10 +287,10 @@ def wrong_put_branch(env: VirtualHomeEnv, obs: Observation, expert: Action, goal
     """Where the expert puts an object, the branch in which it went onto another destination within reach
     instead (DDCG's commonest end online: a put on the wrong surface, then the planner's stop); None when
     no other put of that object executes here with the goal still unmet."""
-    if expert.verb not in ("PUTIN", "PUTBACK"):
+    if expert.verb.lower() not in PUT_VERBS:
         return None
     held = expert.args[0]
-    wrong = [a for a in other_actions(env, obs) if a.verb in ("PUTIN", "PUTBACK") and a.args[0] == held and a != expert]
+    wrong = [a for a in other_actions(env, obs) if a.verb.lower() in PUT_VERBS and a.args[0] == held and a != expert]
     rng.shuffle(wrong)
     snap = env.state
     for a in wrong:

@@ -26,7 +26,14 @@ class Observation:
     rooms: tuple[tuple[str, int], ...]
     objects: tuple[ObjectView, ...]
     holding: tuple[tuple[str, int], ...]
-    close: frozenset[int] = field(default_factory=frozenset)
+    close: frozenset[int] = field(default_factory=frozenset)  # the agent's own CLOSE edges (the planner's "near")
+    # What the simulator lets the agent act on: its CLOSE edges, plus what those objects are close to or carry
+    # (virtualhome's loose `_is_character_close_to`). None: the same as `close`.
+    within_reach: frozenset[int] | None = None
+
+    @property
+    def reach(self) -> frozenset[int]:
+        return self.close if self.within_reach is None else self.within_reach
 
     def known(self) -> dict[int, str]:
         """id -> class name of everything the agent may refer to now (for name-only actions)."""
@@ -81,8 +88,13 @@ def observe(state: EnvironmentState, char_id: int) -> Observation:
         objects.append(ObjectView(nid, node.class_name, tuple(sorted(s.name for s in node.states)),
                                   tuple(sorted(containers)), tuple(sorted(on & nodes.keys()))))
     shown = {o.id for o in objects}
+    # The simulator's loose rule: an object close to, or on, something the agent is close to is within reach.
+    # Without it, expert `open`s of "far" containers executed while other "far" ones failed, and C_F could not
+    # tell the two apart (it passed 4-21% of feasible `open`s, measured).
+    close_to_close = set().union(*(_ids_from(state, c, Relation.CLOSE) for c in close))
+    reach = frozenset(o.id for o in objects if o.id in close or o.id in close_to_close or set(o.on) & close)
     # Relations to hidden nodes (floors, walls) say nothing useful; keep those to shown objects.
     objects = [ObjectView(o.id, o.class_name, o.states, tuple(c for c in o.inside if c in shown),
                           tuple(s for s in o.on if s in shown)) for o in sorted(objects, key=lambda o: o.id)]
     holding = tuple(sorted((nodes[i].class_name, i) for i in held_ids if i in nodes))
-    return Observation((nodes[room_id].class_name, room_id), rooms, tuple(objects), holding, close)
+    return Observation((nodes[room_id].class_name, room_id), rooms, tuple(objects), holding, close, reach)

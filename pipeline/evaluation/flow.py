@@ -33,7 +33,8 @@ def make_spec(params: Params, planner_dir: str, critic_dirs: dict[str, str], tau
               dgap_threshold: float | None = None, feasibility_threshold: float | None = None,
               stop_tau: float | None = None, dgap_stop_tau: float | None = None) -> EvalSpec:
     """feasibility_threshold: C_F's, as tuned (None: params.evaluation.feasibility_threshold); stop_tau: the
-    score the stop signal needs, as tuned (None: params.evaluation.stop_tau)."""
+    score the stop signal needs, as tuned (None: params.evaluation.stop_tau). Tuned values of a params key go
+    into the spec's evaluation settings; DGAP's, which no params key holds, are spec fields of their own."""
     evaluation = params.evaluation.model_dump()
     if feasibility_threshold is not None:
         evaluation["feasibility_threshold"] = float(feasibility_threshold)
@@ -71,6 +72,16 @@ def tune_flow(params: Params, episodes_dir: str, planner_dir: str, critic_dirs: 
                       "goal_progress": s["goal_progress"], "exec_step": s["exec_step"], "mean_steps": s["mean_steps"]})
         return s["sr"], s["goal_progress"] or 0.0
 
+    def stop_bar(floor: float, at_floor: tuple[float, float], **setting) -> tuple[float, tuple[float, float]]:
+        """The stop's own bar, searched last with the other settings fixed; a bar at or below the action
+        threshold `floor` changes nothing, so `floor` (scored `at_floor`) is the no-bar case."""
+        scores = {floor: at_floor}
+        for st in ev.stop_tau_grid:
+            if st > floor:
+                scores[st] = score_at(stop_tau=st, **setting)
+        best = best_setting(scores, "low")
+        return best, scores[best]
+
     beta0 = ev.beta_grid[len(ev.beta_grid) // 2]
     tau_score = {t: score_at(t, beta0) for t in ev.tau_grid}
     best_tau = best_setting(tau_score, "low")
@@ -84,25 +95,16 @@ def tune_flow(params: Params, episodes_dir: str, planner_dir: str, critic_dirs: 
         if th != ev.feasibility_threshold:
             cf_score[th] = score_at(best_tau, best_beta, threshold=th)
     best_cf = best_setting(cf_score, "low")
-    # last, the stop's own bar: stop_tau at or below tau changes nothing, so that case is the baseline
-    stop_score = {best_tau: cf_score[best_cf]}
-    for st in ev.stop_tau_grid:
-        if st > best_tau:
-            stop_score[st] = score_at(best_tau, best_beta, threshold=best_cf, stop_tau=st)
-    best_stop = best_setting(stop_score, "low")
+    best_stop, ddcg_best = stop_bar(best_tau, cf_score[best_cf], tau=best_tau, beta=best_beta, threshold=best_cf)
     # DGAP's single-score threshold gets the same searches, so the baseline is tuned as fairly as DDCG
     dgap_score = {t: score_at(t, best_beta, "dgap") for t in ev.tau_grid}
     best_dgap = best_setting(dgap_score, "low")
-    dgap_stop_score = {best_dgap: dgap_score[best_dgap]}
-    for st in ev.stop_tau_grid:
-        if st > best_dgap:
-            dgap_stop_score[st] = score_at(best_dgap, best_beta, "dgap", stop_tau=st)
-    best_dgap_stop = best_setting(dgap_stop_score, "low")
+    best_dgap_stop, dgap_best = stop_bar(best_dgap, dgap_score[best_dgap], tau=best_dgap, beta=best_beta, method="dgap")
     result = {"tau": best_tau, "beta": best_beta, "feasibility_threshold": best_cf,
-              "stop_tau": best_stop if best_stop > best_tau else None, "validation_sr": stop_score[best_stop][0],
-              "validation_goal_progress": stop_score[best_stop][1],
+              "stop_tau": best_stop if best_stop > best_tau else None, "validation_sr": ddcg_best[0],
+              "validation_goal_progress": ddcg_best[1],
               "dgap_threshold": best_dgap, "dgap_stop_tau": best_dgap_stop if best_dgap_stop > best_dgap else None,
-              "dgap_validation_sr": dgap_stop_score[best_dgap_stop][0],
+              "dgap_validation_sr": dgap_best[0],
               "validation_episodes": len(rows["validation"]), "curve": curve}
     Path(curve_path).parent.mkdir(parents=True, exist_ok=True)
     pd.DataFrame(curve).to_csv(curve_path, index=False)

@@ -92,7 +92,8 @@ def trained_critics(tmp_path_factory) -> dict:
         threads = torch.get_num_threads()
         torch.set_num_threads(1)  # a 64-wide model gains nothing from a second thread, and a busy machine punishes it
         try:
-            metas = {"feasibility": train_feasibility_critic(train, val, params, root / "cf"),
+            # C_F with the default's per-verb balance, so the weighted loss runs through the Trainer too
+            metas = {"feasibility": train_feasibility_critic(train, val, params.model_copy(update={"class_balance": "verb"}), root / "cf"),
                      "quality": train_quality_critic(train, val, params, root / "cq"),
                      "dgap": train_dgap_critic(train, val, params, root / "dgap")}
         finally:

@@ -94,6 +94,39 @@ def test_stratified_sample():
     assert (critic_rows(df, "quality").feasible == 1).all()
 
 
+def test_verb_balance_weights_only_outnumbered_feasible_rows_up():
+    from pipeline.critics.model import row_weights
+
+    rows = [("open box(1)", 1)] * 2 + [("open box(1)", 0)] * 6 + [("walk box(1)", 1)] * 8 + [("walk box(9)", 0)] * 2
+    df = pd.DataFrame({"text": [f"s || action: {a}" for a, _ in rows], "feasible": [f for _, f in rows]})
+    w = row_weights(df, "feasibility", "verb")
+    assert w.mean() == pytest.approx(1.0)
+    openers, walks = df.text.str.contains("open"), df.text.str.contains("walk")
+    assert w[openers & (df.feasible == 1)].sum() == pytest.approx(w[openers & (df.feasible == 0)].sum())
+    assert len(set(np.round(w[walks], 6))) == 1  # feasible walks already outnumber infeasible ones: untouched
+    assert row_weights(df, "quality", "verb") is None and row_weights(df, "feasibility", "none") is None
+
+
+def test_weighted_loss_is_the_weighted_mean():
+    import torch
+
+    from pipeline.critics.model import CandidatePooledCritic
+
+    class Encoder(torch.nn.Module):
+        config = type("C", (), {"hidden_size": 2, "hidden_dropout_prob": 0.0})()
+
+        def forward(self, input_ids, attention_mask):
+            return type("O", (), {"last_hidden_state": input_ids.unsqueeze(-1).float().repeat(1, 1, 2)})()
+
+    model = CandidatePooledCritic(Encoder(), "feasibility").eval()
+    batch = dict(input_ids=torch.tensor([[1, 2], [3, 4]]), attention_mask=torch.ones(2, 2, dtype=torch.long),
+                 candidate_mask=torch.ones(2, 2, dtype=torch.long), labels=torch.tensor([1.0, 0.0]))
+    out = model(**batch, weights=torch.tensor([3.0, 1.0]))
+    each = torch.nn.functional.binary_cross_entropy_with_logits(out["logits"], batch["labels"], reduction="none")
+    assert out["loss"].item() == pytest.approx(((3 * each[0] + each[1]) / 4).item())
+    assert model(**batch)["loss"].item() == pytest.approx(each.mean().item())
+
+
 def test_bad_training_data(tmp_path, trained):
     params = trained["params"]
     good = trained["val"]

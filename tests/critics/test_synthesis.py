@@ -67,8 +67,7 @@ def test_stop_rows_after_a_put_and_after_a_wrong_put(similarity):
     # the branch was really reached: replaying the wrong put after the expert's steps executes, goal unmet
     for step in expert_steps(ep, include_final=False):
         if step.action.verb == "PUTIN":
-            put, = [parse_action(_last_in_history(t)) for t in wrong.text
-                    if f"plate({step.action.args[0][1]})" in _last_in_history(t)]
+            put, = [a for a in map(parse_action, map(_last_in_history, wrong.text)) if a.args[0] == step.action.args[0]]
             snap = step.env.state
             assert step.env.step(put).executed and not ep.goal.holds(step.env.state)
             step.env.restore(snap)
@@ -102,7 +101,7 @@ def test_every_perturbation_kind_is_rejected_by_the_simulator():
 
 
 def test_open_with_both_hands_full_is_a_rejected_negative():
-    """Holding two plates beside the closed microwave: `open` is proposed as a negative and the simulator refuses it."""
+    """Holding two plates beside the closed microwave: `open` of a closed container within reach is proposed as a negative and the simulator refuses it."""
     import random
     ep = kitchen_episode(2, "hands")
     env, _ = ep.make_env()
@@ -114,7 +113,9 @@ def test_open_with_both_hands_full_is_a_rejected_negative():
     perts = {kind: (text, branch) for kind, text, branch in
              perturbations(env, obs, parse_action("[OPEN] <microwave> (297)"), random.Random(0))}
     text, branch = perts["open_hands_full"]
-    assert text == "open microwave(297)" and branch is None  # the hands are full in the current state
+    target = parse_action(text).args[0][1]
+    assert text.startswith("open ") and target in obs.reach and "CLOSED" in obs.by_id()[target].states
+    assert branch is None  # the hands are full in the current state
     result, _ = env.simulate(text)
     assert not result.executed and "free hand" in result.message
 

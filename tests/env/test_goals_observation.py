@@ -54,6 +54,21 @@ def test_observation_partial_view(env):
     assert env.observe().holding == (("plate", PLATE),)
 
 
+def test_reach_is_the_simulators_closeness_rule(env):
+    from virtualhome_eval.simulation.evolving_graph.execution import _is_character_close_to
+
+    loose = 0
+    for line in ["", f"[WALK] <plate> ({PLATE})", f"[WALK] <microwave> ({MICROWAVE})", f"[GRAB] <plate> ({PLATE})"]:
+        if line:
+            assert env.step(line).executed, line
+        obs = env.observe()
+        for o in obs.objects:
+            assert (o.id in obs.reach) == _is_character_close_to(env.state, env.state.get_node(o.id), env.char_index), o
+        assert {o.id for o in obs.objects if o.id in obs.close} <= obs.reach
+        loose += len(obs.reach - obs.close)
+    assert loose > 0  # the loose rule reaches objects the agent has no CLOSE edge to
+
+
 def test_objects_inside_closed_containers_are_hidden(env):
     env.step(f"[WALK] <microwave> ({MICROWAVE})")
     env.step(f"[OPEN] <microwave> ({MICROWAVE})")
