@@ -113,6 +113,7 @@ critics:
 evaluation:
   seed: 0
   max_steps: 25
+  steps_per_expert_step: 1.5  # a longer episode gets 1.5x its expert plan: 7 of the 30 Novel Tasks plans exceed 25 steps
   max_retries: 3
   fallback: best_rejected
   sim_feedback: true  # DDCG and DGAP read the simulator's failure of their last action (pipeline/agents/ddcg.py)

@@ -6,6 +6,7 @@ the stages downstream of it.
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -160,6 +161,9 @@ class CriticsParams(Section):
 class EvaluationParams(Section):
     seed: int = 0
     max_steps: int = Field(70, ge=1)  # LID's step limit
+    # An episode's limit is max(max_steps, ceil(this x its expert plan's length)), the same for every method;
+    # None: max_steps alone. A fixed limit below the expert's own plan length makes an episode unsolvable.
+    steps_per_expert_step: float | None = Field(None, gt=0)
     max_retries: int = Field(5, ge=0)  # rejected proposals per step before the fallback
     fallback: Literal["best_rejected", "stop"] = "best_rejected"
     sim_feedback: bool = True  # DDCG, its ablations and DGAP read their last action's simulator failure (ddcg.py)
@@ -182,6 +186,12 @@ class EvaluationParams(Section):
     methods: list[str] = Field(default_factory=lambda: [
         "lid", "inner_monologue", "dgap", "progprompt", "tree_planner", "mldt", "ddcg", "ddcg_no_cf", "ddcg_no_cq",
         "ddcg_no_sim"])
+
+    def step_limit(self, expert_len: int) -> int:
+        """The step limit of an episode whose expert plan has `expert_len` actions."""
+        if self.steps_per_expert_step is None:
+            return self.max_steps
+        return max(self.max_steps, math.ceil(self.steps_per_expert_step * expert_len))
 
 
 class Params(Section):

@@ -18,8 +18,11 @@ def provenance(p) -> str:
     for s in ("in_distribution", "novel_scenes", "novel_tasks"):
         f = Path(f"data/records/main/ddcg/{s}.jsonl")
         counts.append(f"{s} {sum(1 for _ in f.open()) if f.exists() else 0}")
+    ev = p.evaluation
+    limit = f"step limit {ev.max_steps}" + ("" if ev.steps_per_expert_step is None else
+                                            f", or {ev.steps_per_expert_step:g}x the expert plan where that is more")
     return (f"Ours: planner {planner}; critic backbone {p.critics.feasibility.backbone} "
-            f"(C_F, C_Q, DGAP); episodes per split: {', '.join(counts)}; step limit {p.evaluation.max_steps}.")
+            f"(C_F, C_Q, DGAP); episodes per split: {', '.join(counts)}; {limit}.")
 
 
 if __name__ == "__main__":

@@ -113,7 +113,7 @@ def run_episodes(spec: EvalSpec, method: str, rows: list[dict], key: str = "") -
     out = []
     for row in rows:
         ep = Episode.from_row(row)
-        rec = rollout(ep, agent, ev.max_steps, episode_seed(ev.seed, method, ep.episode_id))
+        rec = rollout(ep, agent, ev.step_limit(len(ep.expert_plan)), episode_seed(ev.seed, method, ep.episode_id))
         out.append({**rec.to_dict(), "run_key": key, "episode_hash": episode_hash(row)})
     return out
 

@@ -108,3 +108,16 @@ def test_run_key_follows_checkpoint_bytes_not_episode_counts(tmp_path):
     assert runner.run_key(dataclasses.replace(spec, evaluation={**spec.evaluation, "episodes_per_split": 5, "workers": 4})) == key
     (d / "model.safetensors").write_bytes(b"two")  # a retrained model at the same path
     assert runner.run_key(spec) != key
+
+
+def test_step_limit_grows_with_the_expert_plan(tmp_path, episodes, fake_components):
+    """steps_per_expert_step: an episode gets max(max_steps, ceil(factor x expert length)) steps, recorded."""
+    from pipeline.config import EvaluationParams
+
+    ev = EvaluationParams(max_steps=20, steps_per_expert_step=1.5)
+    assert ev.step_limit(10) == 20 and ev.step_limit(14) == 21 and ev.step_limit(30) == 45
+    assert EvaluationParams(max_steps=20).step_limit(30) == 20
+    expert_len = len(runner.Episode.from_row(episodes["test"][0]).expert_plan)
+    spec = EvalSpec({}, "unused", 2, {}, {"max_steps": 1, "steps_per_expert_step": 2.0})
+    recs = read_records(run_jobs([("lid", "test")], episodes, spec, tmp_path, task_runner="sequential")[("lid", "test")])
+    assert {r["max_steps"] for r in recs} == {2 * expert_len}
