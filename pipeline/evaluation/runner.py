@@ -5,10 +5,11 @@ appended as chunks complete. A killed run resumes: episodes already in the file 
 and because each episode's seed derives from (seed, method, episode id) and the local planner
 decodes deterministically, the finished file is the same as an uninterrupted run's.
 
-Each record carries `run_key` (a hash of the params that decide an outcome and of the bytes of the
-planner and critic checkpoints) and `episode_hash` (its episode row). Only records whose keys match
-the current run are resumed; the others (a retrained critic, a changed param, a rebuilt episode)
-are dropped and redone, so the records dirs can be DVC `persist` outs without mixing two runs.
+Each record carries `run_key` (a hash of the params that decide an outcome, of the bytes of the
+planner and critic checkpoints, and of the `pipeline` package's code) and `episode_hash` (its episode
+row). Only records whose keys match the current run are resumed; the others (a retrained critic, a
+changed param, changed code, a rebuilt episode) are dropped and redone, so the records dirs can be DVC
+`persist` outs without mixing two runs.
 """
 from __future__ import annotations
 
@@ -59,9 +60,22 @@ def _digest(path: Path) -> bytes:
     return h.digest()
 
 
-def run_key(spec: EvalSpec) -> str:
-    """Hash of what decides an episode's outcome: the spec (less _NOT_OUTCOME) and every checkpoint file."""
+CODE_ROOT = Path(__file__).resolve().parents[1]  # the `pipeline` package
+
+
+def code_digest(root: Path | None = None) -> bytes:
+    """Hash of every module of the package: DVC reruns a stage when its code changes, and records written by
+    the old code must not be resumed then (a comment edit redoes them too: the safe side)."""
+    root = CODE_ROOT if root is None else root
     h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(f.relative_to(root).as_posix().encode() + b"\0" + _digest(f))
+    return h.digest()
+
+
+def run_key(spec: EvalSpec) -> str:
+    """Hash of what decides an episode's outcome: the spec (less _NOT_OUTCOME), every checkpoint file, the code."""
+    h = hashlib.sha256(code_digest())
     public = {**asdict(spec), "evaluation": {k: v for k, v in spec.evaluation.items() if k not in _NOT_OUTCOME}}
     h.update(json.dumps(public, sort_keys=True, default=str).encode())
     for d in [spec.planner_dir, *(spec.critic_dirs[k] for k in sorted(spec.critic_dirs))]:

@@ -110,6 +110,18 @@ def test_run_key_follows_checkpoint_bytes_not_episode_counts(tmp_path):
     assert runner.run_key(spec) != key
 
 
+def test_run_key_follows_the_code(tmp_path, monkeypatch):
+    """Records written by other code are not resumed: DVC reruns a stage when its code changed."""
+    code = tmp_path / "pipeline"
+    (code / "agents").mkdir(parents=True)
+    (code / "agents" / "ddcg.py").write_text("TAU = 1\n")
+    monkeypatch.setattr(runner, "CODE_ROOT", code)
+    key = runner.run_key(SPEC)
+    assert runner.run_key(SPEC) == key
+    (code / "agents" / "ddcg.py").write_text("TAU = 2\n")
+    assert runner.run_key(SPEC) != key
+
+
 def test_step_limit_grows_with_the_expert_plan(tmp_path, episodes, fake_components):
     """steps_per_expert_step: an episode gets max(max_steps, ceil(factor x expert length)) steps, recorded."""
     from pipeline.config import EvaluationParams
