@@ -184,6 +184,7 @@ stages:
       - planner.backend.type
       - critics.feasibility.backbone
       - evaluation.max_steps
+      - evaluation.steps_per_expert_step
     outs:
       - reports/table2.md:
           cache: false
