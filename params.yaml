@@ -130,6 +130,11 @@ evaluation:
   beta_grid:
   - 1.0
   - 4.0
+  dgap_threshold_grid:  # DGAP's own: at 4 it was best and at 6 it reached 0 on validation, so lower ones are searched too
+  - 2.0
+  - 3.0
+  - 4.0
+  - 6.0
   feasibility_threshold: 0.6  # C_F's while tau and beta are tuned; then the tune stage picks one of:
   feasibility_threshold_grid:
   - 0.5

@@ -173,6 +173,9 @@ class EvaluationParams(Section):
     selection: Literal["argmax", "sample"] = "argmax"
     tau_grid: list[float] = Field(default_factory=lambda: [3.0, 5.0, 7.0, 8.0, 9.0])
     beta_grid: list[float] = Field(default_factory=lambda: [0.5, 1.0, 2.0, 5.0])
+    # DGAP's score threshold, searched like tau on its own 0-10 score (None: tau_grid); its infeasible rows
+    # score near 0, so its best threshold can lie below DDCG's
+    dgap_threshold_grid: list[float] | None = None
     feasibility_threshold: float = Field(0.6, gt=0, lt=1)  # C_F's, while tau and beta are tuned
     feasibility_threshold_grid: list[Annotated[float, Field(gt=0, lt=1)]] = Field(default_factory=lambda: [0.5, 0.6, 0.7],
                                                                                 min_length=1)  # then tuned over these

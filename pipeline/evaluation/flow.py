@@ -97,7 +97,7 @@ def tune_flow(params: Params, episodes_dir: str, planner_dir: str, critic_dirs: 
     best_cf = best_setting(cf_score, "low")
     best_stop, ddcg_best = stop_bar(best_tau, cf_score[best_cf], tau=best_tau, beta=best_beta, threshold=best_cf)
     # DGAP's single-score threshold gets the same searches, so the baseline is tuned as fairly as DDCG
-    dgap_score = {t: score_at(t, best_beta, "dgap") for t in ev.tau_grid}
+    dgap_score = {t: score_at(t, best_beta, "dgap") for t in (ev.dgap_threshold_grid or ev.tau_grid)}
     best_dgap = best_setting(dgap_score, "low")
     best_dgap_stop, dgap_best = stop_bar(best_dgap, dgap_score[best_dgap], tau=best_dgap, beta=best_beta, method="dgap")
     result = {"tau": best_tau, "beta": best_beta, "feasibility_threshold": best_cf,

@@ -49,7 +49,9 @@ def episode_seed(seed: int, method: str, episode_id: str) -> int:
 
 
 # evaluation params that choose which or how many episodes run, or where, and not what happens in one
-_NOT_OUTCOME = ("episodes_per_split", "validation_episodes", "task_runner", "workers", "dask_address", "methods")
+# (the tune stage's grids only choose the settings, and those are in the spec themselves)
+_NOT_OUTCOME = ("episodes_per_split", "validation_episodes", "task_runner", "workers", "dask_address", "methods",
+                "tau_grid", "beta_grid", "feasibility_threshold_grid", "stop_tau_grid", "dgap_threshold_grid")
 
 
 def _digest(path: Path) -> bytes:
