@@ -123,8 +123,8 @@ class CriticTrainParams(Section):
     max_train_rows: int | None = Field(2500, ge=10)  # stratified, seeded sample of the training rows (None: all)
     max_val_rows: int | None = Field(600, ge=10)  # validation rows used to choose the checkpoint (None: all)
     evals_per_epoch: int = Field(1, ge=1)  # validation passes per epoch; the best one's weights are kept
-    # C_F only. "verb": weight the rows so that, per verb, the feasible and infeasible rows carry equal weight
-    # (the synthesized data holds 3-10 infeasible `open`/`close`/`switchoff` rows per feasible one). "none": as sampled.
+    # C_F only. "verb": where a candidate verb has fewer feasible than infeasible rows (3-10 infeasible per feasible
+    # for `open`/`close`/`switchoff`), its feasible rows are weighted up to the same total (critics.model.row_weights)
     class_balance: Literal["none", "verb"] = "none"
 
 
