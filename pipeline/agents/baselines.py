@@ -125,15 +125,7 @@ class DGAPAgent(GuidedAgent):
 
     def judge(self, ctx, pool, rec):
         q = self.quality(self.disc, [self.critic_input(ctx, e.cand) for e in pool], rec)
-        accepted, feedback = [], []
-        for e, s in zip(pool, q):
-            e.quality = e.rec.quality = float(s)
-            if s >= self.bar(e, self.threshold):
-                accepted.append(e)
-            else:
-                e.rec.verdict = "low_score"
-                feedback.append(f"low score ({s:.1f} < {self.bar(e, self.threshold):g}): {self.action_text(e.cand)}")
-        return accepted, feedback
+        return self.pass_scores(pool, q, self.threshold, "low_score", "low score ({s:.1f} < {need:g}): ")
 
     def log_weight(self, e: Entry) -> float:
         return e.quality  # argmax: the best-scored; 'sample': softmax over scores

@@ -122,6 +122,21 @@ class GuidedAgent(AgentBase):
         checked after every step, so a stop only ends an unfinished episode; C_F passes every stop)."""
         return max(threshold, self.stop_tau) if self.stop_tau is not None and is_stop(e.cand) else threshold
 
+    def pass_scores(self, entries: list[Entry], scores, threshold: float, verdict: str,
+                    feedback: str) -> tuple[list[Entry], list[str]]:
+        """Record each entry's score; keep those at or above their `bar`. The others get `verdict` and a feedback
+        line, `feedback` formatted with the score `s` and the bar `need`, then the action."""
+        accepted, lines = [], []
+        for e, s in zip(entries, scores):
+            e.quality = e.rec.quality = float(s)
+            need = self.bar(e, threshold)
+            if s >= need:
+                accepted.append(e)
+            else:
+                e.rec.verdict = verdict
+                lines.append(feedback.format(s=s, need=need) + self.action_text(e.cand))
+        return accepted, lines
+
     def fallback_eligible(self, e: Entry) -> bool:
         """A stop refused by `stop_tau` is never the fallback: that would end the episode all the same."""
         return self.stop_tau is None or not is_stop(e.cand)
@@ -228,7 +243,7 @@ class DDCGAgent(GuidedAgent):
         if self.use_cf:
             pf = self.p_feasible(self.cf, texts, rec)
             safe = []
-            for e, p, t in zip(pool, pf, texts):
+            for e, p in zip(pool, pf):
                 e.p_feasible = e.rec.p_feasible = float(p)
                 e.passed_cf = bool(p >= self.threshold)
                 if e.passed_cf:
@@ -240,15 +255,8 @@ class DDCGAgent(GuidedAgent):
             return safe, feedback
         text_of = {e.key: t for e, t in zip(pool, texts)}
         q = self.quality(self.cq, [text_of[e.key] for e in safe], rec)
-        accepted = []
-        for e, s in zip(safe, q):
-            e.quality = e.rec.quality = float(s)
-            if s >= self.bar(e, self.tau):
-                accepted.append(e)
-            else:
-                e.rec.verdict = "low_quality"
-                feedback.append(f"low quality (score {s:.1f} < {self.bar(e, self.tau):g}): {self.action_text(e.cand)}")
-        return accepted, feedback
+        accepted, low = self.pass_scores(safe, q, self.tau, "low_quality", "low quality (score {s:.1f} < {need:g}): ")
+        return accepted, feedback + low
 
     def log_weight(self, e: Entry) -> float:
         """log of Eq. 3's unnormalised weight: log pi_llm(a) + C_Q(a)/beta (w/o C_Q: log pi_llm(a))."""

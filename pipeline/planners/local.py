@@ -313,7 +313,8 @@ class LocalPlanner:
         limit = self.model.config.n_positions - self.max_new_tokens
         prompts = [policy_prompt(c) for c in ctxs]
         enc = [self.tokenizer(p, add_special_tokens=False)["input_ids"][-limit:] for p, _ in prompts]
-        visible = [{n for n, i in real.items() if i in c.observation.known()} for c, (_, real) in zip(ctxs, prompts)]
+        known = [c.observation.known() for c in ctxs]
+        visible = [{n for n, i in real.items() if i in k} for k, (_, real) in zip(known, prompts)]
         width = max(len(e) for e in enc)
         pad = self.tokenizer.pad_token_id
         ids = torch.tensor([[pad] * (width - len(e)) + e for e in enc])
@@ -325,10 +326,10 @@ class LocalPlanner:
                                       eos_token_id=self.tokenizer.eos_token_id, pad_token_id=pad)
         self.usage.add(0, 0, time.perf_counter() - start)
         result = []
-        for ctx, (_, real), seq in zip(ctxs, prompts, out[:, width:]):
+        for k, (_, real), seq in zip(known, prompts, out[:, width:]):
             text = restore_ids(detokenize(self.tokenizer.convert_ids_to_tokens(seq.tolist())), real)
             try:
-                action = ground(parse_action(text, ctx.observation.known()), ctx.observation.known())
+                action = ground(parse_action(text, k), k)
                 result.append(Candidate(short_action(action), action))
             except ActionParseError as e:
                 result.append(Candidate(text, None, 0.0, "stop" if text == DONE_TEXT else str(e)))
