@@ -81,6 +81,7 @@ def test_proposals_do_not_depend_on_the_scene_s_id_numbers(trained):
     s = lambda i: i + 40  # noqa: E731
     moved = replace(obs, room=(obs.room[0], s(obs.room[1])), rooms=tuple((n, s(i)) for n, i in obs.rooms),
                     holding=tuple((n, s(i)) for n, i in obs.holding), close=frozenset(s(i) for i in obs.close),
+                    within_reach=frozenset(s(i) for i in obs.reach),
                     objects=tuple(replace(o, id=s(o.id), inside=tuple(map(s, o.inside)), on=tuple(map(s, o.on)))
                                   for o in obs.objects))
     shift = lambda text: re.sub(r"\((\d+)\)", lambda m: f"({s(int(m.group(1)))})", text)  # noqa: E731
