@@ -43,3 +43,15 @@ def test_annotation_is_inside_the_pooled_action_part():
 def test_candidate_text_round_trip():
     for action in ("open cupboard(127)", "close cup", "grab ((cup"):
         assert candidate_text(render_critic_input("g", OBS, [], action)) == action
+
+
+def test_grab_of_a_fixed_object_a_put_of_what_is_not_held_and_full_hands_are_named():
+    from dataclasses import replace
+
+    obs = replace(OBS, objects=OBS.objects + (ObjectView(130, "kitchencounter", grabbable=False),))
+    assert candidate_now(obs, "grab kitchencounter(130)") == "kitchencounter(130)[far,fixed]"
+    assert candidate_now(obs, "walk kitchencounter(130)") == "kitchencounter(130)[far]"  # only a grab needs it
+    assert candidate_now(obs, "putback cup(6) kitchencounter(130)") == "cup(6)[far,not held] kitchencounter(130)[far]"
+    full = replace(obs, holding=(("plate", 5), ("cup", 7)))
+    assert candidate_now(full, "open cupboard(127)") == "cupboard(127)[open,near]; hands full"
+    assert candidate_now(obs, "open cupboard(127)") == "cupboard(127)[open,near]"  # one hand is free

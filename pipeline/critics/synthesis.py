@@ -4,7 +4,8 @@
 - hard negatives (score < 3): rule-based perturbations of the expert action that break a
   precondition or the syntax, each confirmed infeasible by the simulator;
 - suboptimal (3-9): the base planner's beam candidates and other actions at that state,
-  each confirmed feasible, scored by the sentence similarity of the action to the expert's.
+  each confirmed feasible, scored by the sentence similarity of the action to the expert's;
+  stopping after a wrong put and taking back what was just put get the band's floor, 3.
 The paper assumes beam candidates are feasible; we check and count the ones that are not.
 """
 from __future__ import annotations
@@ -17,11 +18,12 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from pipeline.env.actions import Action
+from pipeline.env.actions import PUT_VERBS, Action
 from pipeline.env.environment import VirtualHomeEnv
 from pipeline.env.observation import Observation
 from pipeline.tasks.episode import Episode
 from pipeline.tasks.replay import DONE, expert_steps
+from pipeline.env.parser import ActionParseError, parse_action
 from pipeline.text import render_critic_input, short_action
 
 COLUMNS = ["text", "feasible", "score", "kind", "perturbation", "episode_id", "split", "action"]
@@ -279,7 +281,6 @@ def other_actions(env: VirtualHomeEnv, obs: Observation) -> list[Action]:
     return acts
 
 
-PUT_VERBS = ("putin", "putback")
 WRONG_PUT_DONE_SCORE = 3.0  # the floor of the suboptimal band: feasible, and the episode fails
 
 
@@ -302,6 +303,34 @@ def wrong_put_branch(env: VirtualHomeEnv, obs: Observation, expert: Action, goal
     return None
 
 
+UNDO_SCORE = 3.0  # the floor of the suboptimal band: feasible, and it takes the episode a step back
+
+
+def undo_candidates(env: VirtualHomeEnv, obs: Observation, history: list[str], rest: list[Action]) -> list[tuple[str, Action, Observation, tuple[str, ...]]]:
+    """Where the last action put an object that the rest of the expert plan leaves in place, the actions that
+    take it back: `grab X` now, `walk X` now, and `grab X` after that walk, as (perturbation, action, the
+    observation it is judged in, actions done to get there). DDCG's commonest failure online was this
+    loop: 30 of its 46 failed test episodes grabbed back what they had just put, until the step limit."""
+    try:
+        last = parse_action(history[-1]) if history else None
+    except ActionParseError:
+        return []
+    if last is None or last.verb.lower() not in PUT_VERBS:
+        return []
+    put = last.args[0]
+    if any(a.verb == "GRAB" and a.ids == (put[1],) for a in rest):
+        return []
+    grab, walk = Action("GRAB", (put,)), Action("WALK", (put,))
+    out = [("undo_grab", grab, obs, ())] if env.is_feasible(grab) else []
+    snap = env.state
+    if env.step(walk).executed:
+        out.append(("undo_walk", walk, obs, ()))
+        if env.is_feasible(grab):
+            out.append(("undo_grab", grab, env.observe(), (short_action(walk),)))
+    env.restore(snap)
+    return out
+
+
 def synthesize(episodes: list[Episode], split: str, planner=None, *, seed: int = 0, max_states: int | None = None,
                negatives_per_state: int = 3, suboptimal_per_state: int = 3, beam_candidates: int = 4,
                premature_done_rate: float = 0.0, similarity: SentenceSimilarity | None = None,
@@ -313,7 +342,8 @@ def synthesize(episodes: list[Episode], split: str, planner=None, *, seed: int =
     at a fraction `premature_done_rate` of the other states, and at every state right after a put, it is a
     suboptimal row scored like any other, by its similarity to the expert action; where the expert puts an
     object, the state after a put onto another destination gets a `done` row at the band's floor
-    (`wrong_put_branch`). It is always feasible: stopping breaks no rule of the simulator."""
+    (`wrong_put_branch`). It is always feasible: stopping breaks no rule of the simulator. Right after a put,
+    taking the object back (`undo_candidates`) is a suboptimal row at the band's floor too."""
     from pipeline.planners.base import PlannerContext
 
     rng = random.Random(f"{seed}-{split}")
@@ -349,6 +379,11 @@ def synthesize(episodes: list[Episode], split: str, planner=None, *, seed: int =
                 stats.rows_by_kind[kind] += 1
 
             pool: list[tuple[str, Action]] = []  # suboptimal candidates: beam candidates first, then other feasible actions
+            rest = [parse_action(line) for line in ep.expert_plan[step.t:]]
+            undo = [u for u in undo_candidates(env, obs, hist, rest) if u[1] != expert]
+            for pert, a, judged_obs, done in undo:
+                row(short_action(a), 1, UNDO_SCORE, "suboptimal", pert, obs_=judged_obs, action=a, done=done)
+            undone = {a for _, a, _, _ in undo}  # not scored again by similarity below
             if final:  # the goal holds: stopping is the expert action, anything else is worth less
                 row(DONE, 1, 10.0, "expert", "done")
             else:
@@ -379,11 +414,13 @@ def synthesize(episodes: list[Episode], split: str, planner=None, *, seed: int =
                         if c.action == expert:
                             stats.beam_equal_expert += 1
                             continue
+                        if c.action in undone:
+                            continue
                         if not env.is_feasible(c.action):
                             stats.beam_infeasible += 1
                             continue
                         pool.append(("beam", c.action))
-            others = [a for a in other_actions(env, obs) if a != expert]
+            others = [a for a in other_actions(env, obs) if a != expert and a not in undone]
             rng.shuffle(others)
             for a in others:
                 if len(pool) >= suboptimal_per_state:

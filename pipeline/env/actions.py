@@ -10,6 +10,7 @@ ARITY: dict[str, int] = {name: member.value[1] for name, member in VHAction.__me
 
 # The paper's primitives, the only ones our planners are asked to use.
 PAPER_PRIMITIVES = ("WALK", "GRAB", "OPEN", "CLOSE", "SWITCHON", "SWITCHOFF", "PUTIN", "PUTBACK", "TURNTO", "DRINK")
+PUT_VERBS = ("putin", "putback")  # lower-case, as `short_action` writes them
 
 
 @dataclass(frozen=True)

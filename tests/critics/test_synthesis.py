@@ -155,3 +155,35 @@ def test_repeat_expert_is_always_kept_and_judged_one_step_on():
         step.env.step(step.action)
         assert not step.env.simulate(text)[0].executed
         step.env.restore(snap)
+
+
+def test_taking_back_what_was_just_put_is_a_feasible_row_at_the_floor(similarity):
+    """After each expert put that the plan keeps, grabbing the plate back (now, and after walking to it) and
+    walking to it are suboptimal rows scored 3; each executes in the state it was judged in."""
+    from pipeline.critics.synthesis import undo_candidates
+
+    ep = kitchen_episode(2, "undo", into="table")
+    df, _ = synthesize([ep], "train", None, seed=0, negatives_per_state=0, suboptimal_per_state=2,
+                       similarity=similarity, progress=False)
+    undo = df[df.perturbation.str.startswith("undo_")]
+    # two puts (the second one at the episode's end): grab now, walk, grab after the walk, for each
+    assert sorted(undo.perturbation) == ["undo_grab"] * 4 + ["undo_walk"] * 2
+    assert (undo.score == 3.0).all() and (undo.feasible == 1).all() and (undo.kind == "suboptimal").all()
+    assert set(undo.action) == {"grab plate(901)", "walk plate(901)", "grab plate(902)", "walk plate(902)"}
+    # no row scores the same text at the same state twice (the similarity pool skips them)
+    assert not df.duplicated(["text"]).any()
+    for step in expert_steps(ep, include_final=True):  # one env, stepped along: use each step before the next
+        found = undo_candidates(step.env, step.observation, step.history, [parse_action(p) for p in ep.expert_plan[step.t:]])
+        if step.history and step.history[-1].startswith("putback"):
+            assert [p for p, *_ in found] == ["undo_grab", "undo_walk", "undo_grab"]
+            for _, action, judged, done in found:
+                snap = step.env.state
+                for d in done:
+                    assert step.env.step(d).executed
+                assert step.env.observe() == judged and step.env.step(action).executed
+                step.env.restore(snap)
+            # a plan that grabs the plate again later: taking it back is no undo then
+            regrab = [Action("GRAB", (parse_action(step.history[-1]).args[0],))]
+            assert undo_candidates(step.env, step.observation, step.history, regrab) == []
+        else:
+            assert found == []

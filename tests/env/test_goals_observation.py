@@ -50,6 +50,7 @@ def test_observation_partial_view(env):
     assert plate.on == (COUNTER,) and PLATE in obs.close
     text = obs.render()
     assert f"plate({PLATE})" in text and "holding: nothing" in text
+    assert plate.grabbable and not obs.by_id()[COUNTER].grabbable  # the nodes' GRABBABLE property
     env.step(f"[GRAB] <plate> ({PLATE})")
     assert env.observe().holding == (("plate", PLATE),)
 
