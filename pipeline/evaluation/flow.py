@@ -16,10 +16,19 @@ TEST_SPLITS = ("in_distribution", "novel_scenes", "novel_tasks")
 ABLATIONS = ("ddcg_no_cf", "ddcg_no_cq", "ddcg_no_sim")
 
 
+def spread(rows: list, limit: int | None) -> list:
+    """`limit` rows evenly spaced through `rows`, in order (all when `limit` is None or not smaller).
+    The split files are written in blocks: Novel Tasks' longer conjunctions first, then its held-out
+    pairs; Novel Scenes' held-out apartments first. The first 30 Novel Tasks episodes were all 4-condition
+    goals, so a prefix tested one kind of each split only."""
+    if not limit or limit >= len(rows):
+        return list(rows)
+    return [rows[i * len(rows) // limit] for i in range(limit)]
+
+
 def _rows(episodes_dir: str, split: str, limit: int | None) -> list[dict]:
     df = read_parquet(Path(episodes_dir) / f"{split}.parquet", f"{split} episodes")
-    rows = df.to_dict("records")
-    return rows[:limit] if limit else rows
+    return spread(df.to_dict("records"), limit)
 
 
 def best_setting(scores: dict[float, tuple[float, float]], prefer: str) -> float:

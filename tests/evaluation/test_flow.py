@@ -64,3 +64,14 @@ def test_tune_flow_searches_each_grid_in_turn(tmp_path, apartment1, monkeypatch)
     assert (result["tau"], result["beta"], result["feasibility_threshold"], result["dgap_threshold"]) == (4.0, 4.0, 0.5, 2.0)
     assert result["stop_tau"] is None and result["dgap_stop_tau"] is None
     assert json.loads((tmp_path / "tuning.json").read_text())["validation_sr"] == 100.0
+
+
+def test_an_episode_subset_is_spread_over_the_splits_blocks():
+    """Novel Tasks is written as 50 longer conjunctions, then 50 held-out pairs: 30 of it take 15 of each."""
+    from pipeline.evaluation.flow import spread
+
+    split = ["longer"] * 50 + ["pair"] * 50
+    picked = spread(split, 30)
+    assert len(picked) == 30 and picked.count("longer") == picked.count("pair") == 15
+    assert spread(list(range(10)), 4) == [0, 2, 5, 7]  # in file order, no repeats
+    assert spread(list(range(5)), None) == spread(list(range(5)), 9) == list(range(5))
