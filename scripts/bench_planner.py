@@ -1,7 +1,7 @@
 """Local planner speed and next-action accuracy, written to reports/planner_speed.json.
 
-Speed: proposals/s single (greedy, beam) and batched. Accuracy: on the expert steps of the first
-`--accuracy-episodes` episodes of validation and each test split, how often the greedy proposal is
+Speed: proposals/s single (greedy, beam) and batched. Accuracy: on the expert steps of
+`--accuracy-episodes` episodes of validation and each test split (evenly spaced, as the evaluation takes them), how often the greedy proposal is
 the expert's action (`top1`) and how often the expert's action is among the 4 beam candidates that
 DDCG's critics choose from (`in_top4`), both per expert verb too.
 
@@ -18,6 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch  # noqa: E402
 
+from pipeline.evaluation.flow import spread  # noqa: E402
 from pipeline.planners.base import PlannerContext  # noqa: E402
 from pipeline.planners.local import LocalPlanner  # noqa: E402
 from pipeline.tasks.replay import expert_steps  # noqa: E402
@@ -37,7 +38,7 @@ def contexts(path: str, n: int) -> list[PlannerContext]:
 
 def next_action_accuracy(planner: LocalPlanner, path: Path, n_episodes: int) -> dict:
     ctxs, targets = [], []
-    for ep in load_split(path)[:n_episodes]:
+    for ep in spread(load_split(path), n_episodes):
         for step in expert_steps(ep):
             ctxs.append(PlannerContext(ep.goal, ep.goal_text, step.observation, step.history, [], ep.goal_classes()))
             targets.append(short_action(step.action) if step.action else "done")
