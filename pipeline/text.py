@@ -5,14 +5,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from pipeline.env.actions import PUT_VERBS, Action
+from pipeline.env.actions import NEEDED_PROPERTY, PUT_VERBS, Action
 from pipeline.env.observation import Observation
 from pipeline.env.parser import ActionParseError, parse_action
 
 RENDERING_VERSION = "ddcg-text-v4"  # v4: goal targets named with their ids
 # What the critics read: the state text above plus the candidate's arguments as the agent sees them now.
-# v2: near = within the simulator's reach; v3: "fixed", "not held" and "hands full"
-CRITIC_RENDERING_VERSION = RENDERING_VERSION + "+candidate-now-v3"
+# v2: near = within the simulator's reach; v3: "fixed", "not held" and "hands full"; v4: "cannot <verb>"
+CRITIC_RENDERING_VERSION = RENDERING_VERSION + "+candidate-now-v4"
 HISTORY_SHOWN = 4  # recent executed actions kept in the text
 ACTION_SEP = " || action: "  # between the state and the candidate in a critic input
 NOW_SEP = " | now: "  # between the candidate and its arguments as seen now
@@ -62,10 +62,12 @@ def short_action(action: Action) -> str:
 def candidate_now(obs: Observation, action_text: str) -> str:
     """Each argument of the candidate as the agent sees it now: `cupboard(127)[open,near]`, `cup(5)[held]`,
     `kitchen(11)[room]`, `cup(99)[unseen]`; "" when the text is not an action. "near" is the simulator's
-    reach (`Observation.reach`), not the agent's own CLOSE edges that the state text tags. A grabbed object
-    that cannot be grabbed is "fixed", a put object not in hand is "not held", and "; hands full" ends the
-    text when both hands hold something: C_F passed 92-100% of grabs of a counter, every repeated put and
-    half of the opens with full hands while these facts were only implicit (measured on validation).
+    reach (`Observation.reach`), not the agent's own CLOSE edges that the state text tags. An object or
+    room without the property the verb needs is "cannot <verb>" (a grab of a counter, an open of a table), a
+    put object not in hand is "not held", and "; hands full" ends the text when both hands hold something:
+    C_F passed 92-100% of grabs of a counter, every repeated put and half of the opens with full hands while
+    these facts were only implicit (validation), and 33-48% of opens of what cannot be opened after the grab
+    tag came in (test splits).
 
     The same facts are in the state text, but finding the candidate's id among ~20 objects and reading its
     tags is what the 3-layer critics failed at: C_F passed `open` on an open container (p 0.65-0.69, the
@@ -78,16 +80,17 @@ def candidate_now(obs: Observation, action_text: str) -> str:
     held = {i for _, i in obs.holding}
     rooms = {i for _, i in obs.rooms}
     seen = obs.by_id()
-    verb = act.verb.lower()
+    verb, needed = act.verb.lower(), NEEDED_PROPERTY.get(act.verb)
     parts = []
     for k, (name, i) in enumerate(act.args):
         if i in held:
             tags = ["held"]
         elif i in rooms:
-            tags = ["room", "here"] if i == obs.room[1] else ["room"]
+            tags = (["room", "here"] if i == obs.room[1] else ["room"]) + ([f"cannot {verb}"] if needed else [])
         elif i in seen:
             tags = [s.lower() for s in seen[i].states] + (["near"] if i in obs.reach else ["far"])
-            tags += ["fixed"] if verb == "grab" and not seen[i].grabbable else []
+            affords = seen[i].affords
+            tags += [f"cannot {verb}"] if needed and affords is not None and needed not in affords else []
         else:
             tags = ["unseen"]
         tags += ["not held"] if k == 0 and verb in PUT_VERBS and i not in held else []

@@ -45,12 +45,17 @@ def test_candidate_text_round_trip():
         assert candidate_text(render_critic_input("g", OBS, [], action)) == action
 
 
-def test_grab_of_a_fixed_object_a_put_of_what_is_not_held_and_full_hands_are_named():
+def test_a_verb_the_object_does_not_afford_a_put_of_what_is_not_held_and_full_hands_are_named():
     from dataclasses import replace
 
-    obs = replace(OBS, objects=OBS.objects + (ObjectView(130, "kitchencounter", grabbable=False),))
-    assert candidate_now(obs, "grab kitchencounter(130)") == "kitchencounter(130)[far,fixed]"
-    assert candidate_now(obs, "walk kitchencounter(130)") == "kitchencounter(130)[far]"  # only a grab needs it
+    obs = replace(OBS, objects=OBS.objects + (ObjectView(130, "kitchencounter", affords=frozenset()),
+                                              ObjectView(131, "fridge", affords=frozenset({"CAN_OPEN"}))))
+    assert candidate_now(obs, "grab kitchencounter(130)") == "kitchencounter(130)[far,cannot grab]"
+    assert candidate_now(obs, "open kitchencounter(130)") == "kitchencounter(130)[far,cannot open]"
+    assert candidate_now(obs, "open fridge(131)") == "fridge(131)[far]"
+    assert candidate_now(obs, "walk kitchencounter(130)") == "kitchencounter(130)[far]"  # a walk needs none
+    assert candidate_now(obs, "open bedroom(12)") == "bedroom(12)[room,cannot open]"
+    assert candidate_now(obs, "grab cup(6)") == "cup(6)[far]"  # affordances not known: no tag
     assert candidate_now(obs, "putback cup(6) kitchencounter(130)") == "cup(6)[far,not held] kitchencounter(130)[far]"
     full = replace(obs, holding=(("plate", 5), ("cup", 7)))
     assert candidate_now(full, "open cupboard(127)") == "cupboard(127)[open,near]; hands full"

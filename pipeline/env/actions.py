@@ -11,6 +11,8 @@ ARITY: dict[str, int] = {name: member.value[1] for name, member in VHAction.__me
 # The paper's primitives, the only ones our planners are asked to use.
 PAPER_PRIMITIVES = ("WALK", "GRAB", "OPEN", "CLOSE", "SWITCHON", "SWITCHOFF", "PUTIN", "PUTBACK", "TURNTO", "DRINK")
 PUT_VERBS = ("putin", "putback")  # lower-case, as `short_action` writes them
+# The node property a verb needs of its object (the simulator's "afford" check).
+NEEDED_PROPERTY = {"GRAB": "GRABBABLE", "OPEN": "CAN_OPEN", "CLOSE": "CAN_OPEN", "SWITCHON": "HAS_SWITCH", "SWITCHOFF": "HAS_SWITCH"}
 
 
 @dataclass(frozen=True)

@@ -6,8 +6,11 @@ from dataclasses import dataclass, field
 
 from virtualhome_eval.simulation.evolving_graph.environment import EnvironmentState, Relation, State
 
+from pipeline.env.actions import NEEDED_PROPERTY
+
 # Structure and clutter that no task touches; leaving them out keeps the text short enough
 # for the critics' 128-256 token inputs without hiding anything an action of ours needs.
+_AFFORDANCES = frozenset(NEEDED_PROPERTY.values())
 HIDDEN_CATEGORIES = frozenset({"Walls", "Ceiling", "Floor", "Floors", "Doors", "Windows", "Lamps", "Decor", "Characters", "Rooms"})
 
 
@@ -18,7 +21,8 @@ class ObjectView:
     states: tuple[str, ...] = ()
     inside: tuple[int, ...] = ()  # non-room containers it is inside
     on: tuple[int, ...] = ()  # surfaces it is on
-    grabbable: bool = True  # the node's GRABBABLE property; only the critics' candidate text shows it
+    # Which of NEEDED_PROPERTY's properties the node has (None: not known); only the critics' candidate text shows it
+    affords: frozenset[str] | None = None
 
 
 @dataclass(frozen=True)
@@ -88,7 +92,7 @@ def observe(state: EnvironmentState, char_id: int) -> Observation:
         on = _ids_from(state, nid, Relation.ON) - room_ids
         objects.append(ObjectView(nid, node.class_name, tuple(sorted(s.name for s in node.states)),
                                   tuple(sorted(containers)), tuple(sorted(on & nodes.keys())),
-                                  any(p.name == "GRABBABLE" for p in node.properties)))
+                                  frozenset(p.name for p in node.properties) & _AFFORDANCES))
     shown = {o.id for o in objects}
     # The simulator's loose rule: an object close to, or on, something the agent is close to is within reach.
     # Without it, expert `open`s of "far" containers executed while other "far" ones failed, and C_F could not
@@ -97,6 +101,6 @@ def observe(state: EnvironmentState, char_id: int) -> Observation:
     reach = frozenset(o.id for o in objects if o.id in close or o.id in close_to_close or set(o.on) & close)
     # Relations to hidden nodes (floors, walls) say nothing useful; keep those to shown objects.
     objects = [ObjectView(o.id, o.class_name, o.states, tuple(c for c in o.inside if c in shown),
-                          tuple(s for s in o.on if s in shown), o.grabbable) for o in sorted(objects, key=lambda o: o.id)]
+                          tuple(s for s in o.on if s in shown), o.affords) for o in sorted(objects, key=lambda o: o.id)]
     holding = tuple(sorted((nodes[i].class_name, i) for i in held_ids if i in nodes))
     return Observation((nodes[room_id].class_name, room_id), rooms, tuple(objects), holding, close, reach)

@@ -50,7 +50,8 @@ def test_observation_partial_view(env):
     assert plate.on == (COUNTER,) and PLATE in obs.close
     text = obs.render()
     assert f"plate({PLATE})" in text and "holding: nothing" in text
-    assert plate.grabbable and not obs.by_id()[COUNTER].grabbable  # the nodes' GRABBABLE property
+    assert plate.affords == {"GRABBABLE"} and obs.by_id()[COUNTER].affords == frozenset()  # the nodes' properties
+    assert obs.by_id()[MICROWAVE].affords == {"CAN_OPEN", "HAS_SWITCH"}
     env.step(f"[GRAB] <plate> ({PLATE})")
     assert env.observe().holding == (("plate", PLATE),)
 
