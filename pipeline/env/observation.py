@@ -10,8 +10,8 @@ from pipeline.env.actions import NEEDED_PROPERTY
 
 # Structure and clutter that no task touches; leaving them out keeps the text short enough
 # for the critics' 128-256 token inputs without hiding anything an action of ours needs.
-_AFFORDANCES = frozenset(NEEDED_PROPERTY.values())
 HIDDEN_CATEGORIES = frozenset({"Walls", "Ceiling", "Floor", "Floors", "Doors", "Windows", "Lamps", "Decor", "Characters", "Rooms"})
+_AFFORDANCES = frozenset(NEEDED_PROPERTY.values())  # the properties an ObjectView's `affords` keeps
 
 
 @dataclass(frozen=True)
