@@ -89,7 +89,7 @@ critics:
     batch_size: 16
     epochs: 2.0
     seed: 42
-    max_train_rows: 2500
+    max_train_rows: 3200  # 2500 (549 s) left C_Q unable to tell the expert from the planner's beam (mean 6.7 vs 6.7)
     max_val_rows: 600
     evals_per_epoch: 1
   dgap:

@@ -7,8 +7,11 @@
 A row's text is rendered by `pipeline.text.render_critic_input`; it is encoded as the pair (state, action)
 so truncation only ever shortens the state and the candidate action is always seen, and each `name(123)`
 is fed as `name 123` (the parser reads both alike): a quarter fewer WordPiece tokens, so a quarter less
-compute per candidate, and realistic inputs fit 256 tokens whole. The encoding's version (`INPUT_FORMAT`)
-is stored with the checkpoint beside the rendering's.
+compute per candidate. Underscores become spaces (`kitchen_counter` is 3 WordPieces, `kitchen counter` 2)
+and the state's parts are reordered so that the history comes before the long list of seen objects and
+the list of rooms last: truncation then cuts the rooms and the far end of that list, never the history.
+At 256 tokens v1 cut 15.8% of validation inputs, always at the history; v2 cuts 2.4% (measured).
+The encoding's version (`INPUT_FORMAT`) is stored with the checkpoint beside the rendering's.
 
 The output is read from the mean of the candidate action's token states (`CandidatePooledCritic`), not from
 [CLS]: the candidates of one state share ~170 state tokens and differ in ~5 action tokens, and on our data a
@@ -47,7 +50,8 @@ CRITIC_KINDS = ("feasibility", "quality", "dgap")
 META_FILE = "critic_meta.json"
 HEAD_FILE = "critic_head.safetensors"
 ARCHITECTURE = "candidate-mean-pool-v1"  # how the output is read from the encoder; stored with checkpoints
-INPUT_FORMAT = "state-action-pair/compact-ids-v1"  # how `encode` turns a text into tokens; stored with checkpoints
+INPUT_FORMAT = "state-action-pair/compact-ids-v2"  # how `encode` turns a text into tokens; stored with checkpoints
+# v2: underscores as spaces, history before the seen objects (`_critic_order`)
 _ID_RE = re.compile(r"\((\d+)\)")  # "cup(1002)" -> "cup 1002": "(", ")" are a WordPiece token each
 REQUIRED_COLUMNS = ("text", "feasible", "score", "kind", "perturbation")
 # Regression targets: (score - center) / scale, so both regressors start near their target range.
@@ -71,10 +75,26 @@ def resolve_backbone(backbone: str) -> str:
 
 
 def split_state_action(text: str) -> tuple[str, str]:
-    """(state, "action: ...") of a render_critic_input text, ids compacted; a text without the separator is all state."""
+    """(state, "action: ...") of a render_critic_input text, compacted; a text without the separator is all state."""
     state, sep, action = text.partition(ACTION_SEP)
-    state, action = (state, "action: " + action) if sep else (text, "")
-    return _ID_RE.sub(r" \1", state), _ID_RE.sub(r" \1", action)
+    state, action = (_critic_order(state), "action: " + action) if sep else (text, "")
+    return _compact(state), _compact(action)
+
+
+def _compact(text: str) -> str:
+    return _ID_RE.sub(r" \1", text).replace("_", " ")
+
+
+_STATE_ORDER = ("goal", "room", "holding", "history", "see", "rooms")  # what truncation may cut comes last
+
+
+def _critic_order(state: str) -> str:
+    """render_state's parts in `_STATE_ORDER`; a state with other parts (or a " | " in its goal) is kept as is."""
+    parts = state.split(" | ")
+    by_label = {p.partition(":")[0]: p for p in parts}
+    if len(parts) != len(_STATE_ORDER) or set(by_label) != set(_STATE_ORDER):
+        return state
+    return " | ".join(by_label[k] for k in _STATE_ORDER)
 
 
 def encode(tokenizer, texts: list[str], max_length: int, return_tensors: str | None = None) -> dict:

@@ -83,6 +83,23 @@ def test_pair_encoding_keeps_the_action(trained):
     assert split_state_action("s || action: grab ((cup")[1] == "action: grab ((cup"
 
 
+def test_history_comes_before_the_seen_objects_so_truncation_cuts_those(trained):
+    from transformers import AutoTokenizer
+
+    tok = AutoTokenizer.from_pretrained(str(trained["backbone"]))
+    seen = " ".join(f"kitchen_counter({i})[closed]" for i in range(100))
+    text = (f"goal: put cup(5) on table(9) | rooms: kitchen(1) bath_room(2) | room: kitchen(1) | holding: cup(5) | "
+            f"see: {seen} | history: walk cup(5) ; grab cup(5) || action: putback cup(5) table(9)")
+    state, action = split_state_action(text)
+    assert state.startswith("goal: put cup 5 on table 9 | room: kitchen 1 | holding: cup 5 | history: walk cup 5 ; grab cup 5 | see: kitchen counter 0[closed] ")
+    assert state.endswith(" | rooms: kitchen 1 bath room 2") and action == "action: putback cup 5 table 9"
+    decoded = tok.decode(encode(tok, [text], 64)["input_ids"][0])
+    assert "history : walk cup 5 ; grab cup 5" in decoded and "rooms" not in decoded
+    # a goal with " | " in it (or any other set of parts) is left in its order, only compacted
+    odd = "goal: a | b | see: x(1) | history: none || action: walk x(1)"
+    assert split_state_action(odd)[0] == "goal: a | b | see: x 1 | history: none"
+
+
 def test_stratified_sample():
     df = synthetic_frame(60, 3)
     s = sample_rows(df, 100, seed=1)
