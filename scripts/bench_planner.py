@@ -2,8 +2,8 @@
 
 Speed: proposals/s single (greedy, beam) and batched. Accuracy: on the expert steps of
 `--accuracy-episodes` episodes of validation and each test split (evenly spaced, as the evaluation takes them), how often the greedy proposal is
-the expert's action (`top1`) and how often the expert's action is among the 4 beam candidates that
-DDCG's critics choose from (`in_top4`), both per expert verb too.
+the expert's action (`top1`) and how often the expert's action is among the k beam candidates that
+DDCG's critics choose from (`in_top4`, `in_top8`: `--widths`), both per expert verb too.
 
 Usage: python scripts/bench_planner.py [--model models/planner] [--episodes data/episodes/validation.parquet]"""
 from __future__ import annotations
@@ -36,23 +36,26 @@ def contexts(path: str, n: int) -> list[PlannerContext]:
     return out
 
 
-def next_action_accuracy(planner: LocalPlanner, path: Path, n_episodes: int) -> dict:
+def next_action_accuracy(planner: LocalPlanner, path: Path, n_episodes: int, widths: tuple[int, ...] = (4,)) -> dict:
     ctxs, targets = [], []
     for ep in spread(load_split(path), n_episodes):
         for step in expert_steps(ep):
             ctxs.append(PlannerContext(ep.goal, ep.goal_text, step.observation, step.history, [], ep.goal_classes()))
             targets.append(short_action(step.action) if step.action else "done")
     greedy = [c.text for i in range(0, len(ctxs), 16) for c in planner.propose_batch(ctxs[i:i + 16])]
-    top4 = [[c.text for c in planner.propose(ctx, 4)] for ctx in ctxs]
     by_verb: dict[str, list[int]] = {}
-    in4_by_verb: dict[str, list[int]] = {}
-    for g, c, t in zip(greedy, top4, targets):
+    for g, t in zip(greedy, targets):
         by_verb.setdefault(t.split()[0], []).append(int(g == t))
-        in4_by_verb.setdefault(t.split()[0], []).append(int(t in c))
-    return {"steps": len(targets), "top1": round(sum(g == t for g, t in zip(greedy, targets)) / len(targets), 3),
-            "in_top4": round(sum(t in c for c, t in zip(top4, targets)) / len(targets), 3),
-            "top1_by_verb": {v: {"top1": round(sum(x) / len(x), 3), "n": len(x)} for v, x in sorted(by_verb.items())},
-            "in_top4_by_verb": {v: round(sum(x) / len(x), 3) for v, x in sorted(in4_by_verb.items())}}
+    out = {"steps": len(targets), "top1": round(sum(g == t for g, t in zip(greedy, targets)) / len(targets), 3),
+           "top1_by_verb": {v: {"top1": round(sum(x) / len(x), 3), "n": len(x)} for v, x in sorted(by_verb.items())}}
+    for k in widths:  # is the expert's action among the k candidates the critics would choose from?
+        top = [[c.text for c in planner.propose(ctx, k)] for ctx in ctxs]
+        in_by_verb: dict[str, list[int]] = {}
+        for c, t in zip(top, targets):
+            in_by_verb.setdefault(t.split()[0], []).append(int(t in c))
+        out[f"in_top{k}"] = round(sum(t in c for c, t in zip(top, targets)) / len(targets), 3)
+        out[f"in_top{k}_by_verb"] = {v: round(sum(x) / len(x), 3) for v, x in sorted(in_by_verb.items())}
+    return out
 
 
 def rate(fn, items) -> float:
@@ -68,6 +71,7 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=64)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--accuracy-episodes", type=int, default=30)
+    ap.add_argument("--widths", type=int, nargs="+", default=[4, 8], help="candidate counts to check the expert against")
     ap.add_argument("--out", default="reports/planner_speed.json")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -81,7 +85,7 @@ def main() -> None:
         "greedy_batched16_per_s": round(rate(lambda cs: [pb.propose_batch(cs[i:i + 16]) for i in range(0, len(cs), 16)], ctxs), 1),
     }
     split_dir = Path(args.episodes).parent
-    out["next_action"] = {s: next_action_accuracy(fresh(), split_dir / f"{s}.parquet", args.accuracy_episodes)
+    out["next_action"] = {s: next_action_accuracy(fresh(), split_dir / f"{s}.parquet", args.accuracy_episodes, tuple(args.widths))
                           for s in ("validation", "in_distribution", "novel_scenes", "novel_tasks")}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
