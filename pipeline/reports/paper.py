@@ -13,6 +13,9 @@ TABLE2 = {
     "dgap": {"in_distribution": (93.3, 88.0), "novel_scenes": (71.7, 62.7), "novel_tasks": (73.7, 72.2)},
     "ddcg": {"in_distribution": (95.0, 94.1), "novel_scenes": (73.6, 75.6), "novel_tasks": (83.3, 81.8)},
 }
+# Each table is copied as printed, though the two disagree on DDCG's Novel Scenes pair (see PAPER_DISCREPANCY).
+PAPER_DISCREPANCY = ("The paper's Tables 2 and 3 give DDCG-GPT4's Novel Scenes Exec and SR in opposite orders "
+                     "(73.6 / 75.6 and 75.6 / 73.6); its text says SR 73.6. Each table here copies its own.")
 TABLE3 = {
     "ddcg": {"in_distribution": (95.0, 94.1), "novel_scenes": (75.6, 73.6), "novel_tasks": (83.3, 81.8)},
     "ddcg_no_cf": {"in_distribution": (89.4, 82.3), "novel_scenes": (74.2, 70.1), "novel_tasks": (78.9, 75.0)},

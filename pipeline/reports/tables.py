@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from pipeline.reports.paper import NAMES, PAPER_NAMES, SPLIT_NAMES, SPLITS, TABLE2, TABLE3
+from pipeline.reports.paper import NAMES, PAPER_DISCREPANCY, PAPER_NAMES, SPLIT_NAMES, SPLITS, TABLE2, TABLE3
 
 NOTE = ("Measured on this project's re-creation of LID's VirtualHome benchmark (VirtualHome's symbolic "
         "evolving-graph simulator, generated episodes), not on LID's episode files.")
@@ -57,7 +57,7 @@ def _table(summary: pd.DataFrame, methods: list[str], paper: dict, provenance: s
     md += [f"# {title}", "", NOTE, "", provenance, "",
            "Exec is step-level (the paper's definition: executed / sent to the simulator); "
            "episode-level Exec (episodes with no failed action, the authors' code) is in the CSV.", "",
-           head, "|" + "---|" * (1 + 4 * len(SPLITS))]
+           PAPER_DISCREPANCY, "", head, "|" + "---|" * (1 + 4 * len(SPLITS))]
     for m in methods:
         cells, row = [], {"method": m}
         for s in SPLITS:

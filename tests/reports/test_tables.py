@@ -37,6 +37,7 @@ def test_tables_and_plots_written(tmp_path):
     t2 = paths["table2.md"].read_text()
     assert "Ours: test provenance." in t2 and "re-creation" in t2
     assert "| DDCG (paper: DDCG-GPT4) | 70.0 | 50.0 | 95.0 | 94.1 |" in t2
+    assert "opposite orders" in t2 and "opposite orders" in paths["table3.md"].read_text()  # the paper's own mismatch
     csv = pd.read_csv(paths["table2.csv"])
     assert csv.loc[csv.method == "lid", "in_distribution_sr"].item() == 0.0
     assert failures_table(RECORDS).loc["lid", "missing"] == 5
