@@ -127,8 +127,9 @@ evaluation:
   - 4.0
   - 6.0
   - 8.0
-  beta_grid:
+  beta_grid:  # C_Q's 3-10 band spans 7 nats of Eq. 3 at beta 1, 1.75 at 4: 2 fills the gap
   - 1.0
+  - 2.0
   - 4.0
   dgap_threshold_grid:  # DGAP's own: at 4 it was best and at 6 it reached 0 on validation, so lower ones are searched too
   - 2.0
