@@ -68,9 +68,14 @@ stages:
       - &planner_local pipeline/planners/local.py
       - &reproducibility pipeline/reproducibility.py
       - pipeline/planners/flow.py
+      - pipeline/planners/dagger.py
+      - &agents pipeline/agents
       - data/episodes
     params:
       - planner.local
+      - planner.num_candidates
+      - evaluation.max_steps
+      - evaluation.steps_per_expert_step
     outs:
       - models/planner
     metrics:
@@ -218,7 +223,7 @@ stages:
       - *text
       - &planners pipeline/planners
       - *reproducibility
-      - &agents pipeline/agents
+      - *agents
       - &evaluation pipeline/evaluation
       - &records pipeline/records.py
       - &metric_modules pipeline/critics/metric_modules.py

@@ -48,12 +48,20 @@ planner:
     n_head: 4
     n_embd: 96
     max_length: 384  # above the longest prompt (train, validation: 311 tokens), so the goal is never cut
-    epochs: 12.0
+    epochs: 6.0
     batch_size: 16
     learning_rate: 0.002
     dropout: 0.0
     seed: 0
     max_train_examples: 6000
+    history_shown: 4  # empty: the whole history
+    visited_rooms: false
+    dagger:
+      rounds: 1
+      episodes_per_round: 100
+      epochs: 2.0
+      validation_episodes: 40
+      rollout_beams: 1
   num_candidates: 4
 synthesis:
   seed: 0

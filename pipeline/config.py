@@ -82,6 +82,16 @@ class PlannerBackend(Section):
     device: str  # "auto" (cuda when available), "cpu", "cuda", "cuda:1", ...
 
 
+class DaggerParams(Section):
+    """Training on the policy's own states (Ross et al. 2011): roll out, label with the expert, retrain on the union."""
+
+    rounds: int = Field(ge=0)  # 0: expert demonstrations only
+    episodes_per_round: int = Field(ge=1)  # train episodes the policy is rolled out on per round
+    epochs: float = Field(gt=0)  # epochs over the union in each round after the first, from the last round's model
+    validation_episodes: int = Field(ge=1)  # validation episodes that score each round; the best round is kept
+    rollout_beams: int = Field(ge=1)  # beams of the policy while it gathers states (1: near-greedy, fast)
+
+
 class LocalPlannerParams(Section):
     """The `local` GPT-2 policy, trained from scratch on the train split's expert steps."""
 
@@ -95,6 +105,9 @@ class LocalPlannerParams(Section):
     dropout: float = Field(ge=0.0, lt=1.0)
     seed: int
     max_train_examples: int = Field(ge=10)
+    history_shown: int | None = Field(ge=0)  # recent actions in the prompt; None: the whole history
+    visited_rooms: bool  # the prompt lists the rooms visited so far
+    dagger: DaggerParams
 
 
 class PlannerParams(Section):

@@ -61,7 +61,9 @@ def render_state(
     history: Sequence[str],
     goal_classes: set[str] | None = None,
     action: Action | None = None,
+    history_shown: int | None = HISTORY_SHOWN,
 ) -> str:
+    """The state text; `history_shown` recent actions of the history (None: all of it)."""
     names = obs.known()
     parts = [
         f"goal: {goal_text}",
@@ -79,8 +81,31 @@ def render_state(
         objs.append(f"{o.class_name}({o.id})" + (f"[{','.join(tags)}]" if tags else ""))
     parts.append("see: " + " ".join(objs))
     # not "done:": that is the local planner's stop word, and the policy confused the two
-    parts.append("history: " + (" ; ".join(history[-HISTORY_SHOWN:]) or "none"))
+    shown = history if history_shown is None else history[len(history) - history_shown :] if history_shown else []
+    parts.append("history: " + (" ; ".join(shown) or "none"))
     return " | ".join(parts)
+
+
+def visited_rooms(obs: Observation, history: Sequence[str]) -> list[tuple[str, int]]:
+    """Rooms the history walked into, and the room the agent is in, in order of first visit. A function of
+    the history and the observation only, so training and online prompts render it alike."""
+    rooms = dict((i, n) for n, i in obs.rooms)
+    seen: dict[int, str] = {}
+    for item in history:
+        verb, _, rest = item.partition(" ")
+        if verb == "walk":
+            try:
+                i = parse_action("walk " + rest).ids[0]
+            except (ActionParseError, IndexError):
+                continue
+            if i in rooms:
+                seen.setdefault(i, rooms[i])
+    seen.setdefault(obs.room[1], obs.room[0])
+    return [(n, i) for i, n in seen.items()]
+
+
+def render_visited(obs: Observation, history: Sequence[str]) -> str:
+    return "visited: " + " ".join(f"{n}({i})" for n, i in visited_rooms(obs, history))
 
 
 def short_action(action: Action) -> str:

@@ -7,5 +7,12 @@ from pipeline.planners.flow import train_planner_flow  # noqa: E402
 if __name__ == "__main__":
     run_stage(
         "train_planner",
-        lambda p: train_planner_flow(p.planner.local, "data/episodes", "models/planner", "reports/planner_train.json"),
+        lambda p: train_planner_flow(
+            p.planner.local,
+            p.evaluation,
+            p.planner.num_candidates,
+            "data/episodes",
+            "models/planner",
+            "reports/planner_train.json",
+        ),
     )

@@ -28,7 +28,7 @@ from pipeline.env.actions import ARITY, Action
 from pipeline.env.parser import ActionParseError, extract_action, parse_action
 from pipeline.planners.base import Candidate, PlannerContext, PlannerUsage
 from pipeline.reproducibility import reproducible_torch
-from pipeline.text import RENDERING_VERSION, check_rendering, render_state, short_action
+from pipeline.text import HISTORY_SHOWN, RENDERING_VERSION, check_rendering, render_state, render_visited, short_action
 
 SEP = " => "
 DONE_TEXT = "done"  # = pipeline.tasks.replay.DONE
@@ -63,8 +63,29 @@ def detokenize(tokens: list[str]) -> str:
     return re.sub(r" ?\( ?(\d+) ?\) ?", r"(\1) ", text).strip()
 
 
-def prompt_text(ctx: PlannerContext) -> str:
-    return render_state(ctx.goal_text, ctx.observation, ctx.history, ctx.goal_classes) + SEP
+@dataclass
+class TrainExample:
+    prompt: str
+    target: str
+
+
+@dataclass(frozen=True)
+class PromptFormat:
+    """How much memory the policy's prompt carries; stored with the checkpoint, so online prompts render as in training."""
+
+    history_shown: int | None = HISTORY_SHOWN  # None: the whole history
+    visited_rooms: bool = False
+
+    @staticmethod
+    def from_params(params) -> "PromptFormat":
+        return PromptFormat(params.history_shown, params.visited_rooms)
+
+
+def prompt_text(ctx: PlannerContext, fmt: PromptFormat = PromptFormat()) -> str:
+    text = render_state(ctx.goal_text, ctx.observation, ctx.history, ctx.goal_classes, history_shown=fmt.history_shown)
+    if fmt.visited_rooms:
+        text += " | " + render_visited(ctx.observation, ctx.history)
+    return text + SEP
 
 
 # The policy learned what an id *is* in the train apartments (its embedding), and in held-out apartments the
@@ -87,14 +108,15 @@ def restore_ids(text: str, real: dict[int, int]) -> str:
     return _ID.sub(lambda m: f"({real.get(int(m.group(1)), int(m.group(1)))})", text)
 
 
-def policy_prompt(ctx: PlannerContext) -> tuple[str, dict[int, int]]:
-    return anonymize_ids(prompt_text(ctx))
+def policy_prompt(ctx: PlannerContext, fmt: PromptFormat = PromptFormat()) -> tuple[str, dict[int, int]]:
+    return anonymize_ids(prompt_text(ctx, fmt))
 
 
-@dataclass
-class TrainExample:
-    prompt: str
-    target: str
+def training_example(ctx: PlannerContext, target: Action | None, fmt: PromptFormat) -> TrainExample:
+    """(prompt, next action) as the policy reads and writes it; target None is the stop word."""
+    text, _ = anonymize_ids(prompt_text(ctx, fmt) + (short_action(target) if target is not None else DONE_TEXT))
+    prompt, _, target_text = text.rpartition(SEP)
+    return TrainExample(prompt + SEP, target_text)
 
 
 def _encode(tokenizer, ex: TrainExample, max_length: int) -> dict:
@@ -116,34 +138,35 @@ def _collate(batch, pad_id):
     return {"input_ids": ids, "labels": labels, "attention_mask": mask}
 
 
-def train_local_planner(train: list[TrainExample], val: list[TrainExample], params, out_dir: str | Path) -> dict:
-    """Train a GPT-2 from a config with transformers' Trainer; save model, tokenizer and meta to out_dir.
-    The same inputs and packages give the same checkpoint bytes on any machine with the same CPU kernels."""
+def train_local_planner(
+    train: list[TrainExample],
+    val: list[TrainExample],
+    params,
+    out_dir: str | Path,
+    *,
+    init_from: str | Path | None = None,
+    epochs: float | None = None,
+) -> dict:
+    """Train a GPT-2 with transformers' Trainer (from a config, or on from the checkpoint in `init_from`, whose
+    tokenizer is kept); save model, tokenizer and meta to out_dir. The same inputs and packages give the same
+    checkpoint bytes on any machine with the same CPU kernels."""
     with reproducible_torch():
-        return _train_local_planner(train, val, params, out_dir)
+        return _train_local_planner(train, val, params, Path(out_dir), init_from, epochs or params.epochs)
 
 
-def _train_local_planner(train: list[TrainExample], val: list[TrainExample], params, out_dir: Path) -> dict:
+def _train_local_planner(
+    train: list[TrainExample], val: list[TrainExample], params, out_dir: Path, init_from, epochs: float
+) -> dict:
     from datasets import Dataset
     from transformers import Trainer, TrainingArguments, set_seed
 
     set_seed(params.seed)
-    out_dir = Path(out_dir)
-    tokenizer = build_tokenizer([e.prompt + " " + e.target for e in train])
-    config = GPT2Config(
-        vocab_size=len(tokenizer),
-        n_positions=params.max_length,
-        n_layer=params.n_layer,
-        n_head=params.n_head,
-        n_embd=params.n_embd,
-        resid_pdrop=params.dropout,
-        embd_pdrop=params.dropout,
-        attn_pdrop=params.dropout,
-        bos_token_id=tokenizer.bos_token_id,
-        eos_token_id=tokenizer.eos_token_id,
-        pad_token_id=tokenizer.pad_token_id,
-    )
-    model = GPT2LMHeadModel(config)
+    if init_from is not None:
+        tokenizer = PreTrainedTokenizerFast.from_pretrained(init_from, local_files_only=True)
+        model = GPT2LMHeadModel.from_pretrained(init_from, local_files_only=True)
+    else:
+        tokenizer = build_tokenizer([e.prompt + " " + e.target for e in train])
+        model = GPT2LMHeadModel(_gpt2_config(params, tokenizer))
     enc = lambda exs: Dataset.from_list([_encode(tokenizer, e, params.max_length) for e in exs])  # noqa: E731
     train_ds, val_ds = enc(train), enc(val)
     args = TrainingArguments(
@@ -151,7 +174,7 @@ def _train_local_planner(train: list[TrainExample], val: list[TrainExample], par
         per_device_train_batch_size=params.batch_size,
         per_device_eval_batch_size=params.batch_size,
         learning_rate=params.learning_rate,
-        num_train_epochs=params.epochs,
+        num_train_epochs=epochs,
         warmup_steps=0.05,
         weight_decay=0.01,
         lr_scheduler_type="cosine",
@@ -163,6 +186,7 @@ def _train_local_planner(train: list[TrainExample], val: list[TrainExample], par
         use_cpu=not torch.cuda.is_available(),
         dataloader_num_workers=0,
         disable_tqdm=False,
+        train_sampling_strategy="group_by_length",  # batches of similar length: less padding
     )
     trainer = Trainer(
         model=model,
@@ -177,11 +201,15 @@ def _train_local_planner(train: list[TrainExample], val: list[TrainExample], par
     val_loss = float(trainer.evaluate()["eval_loss"]) if len(val_ds) else float("nan")
     model.save_pretrained(out_dir)
     tokenizer.save_pretrained(out_dir)
+    fmt = PromptFormat.from_params(params)
     meta = {
         "rendering": RENDERING_VERSION,
         "ids": ID_SCHEME,
+        "prompt": {"history_shown": fmt.history_shown, "visited_rooms": fmt.visited_rooms},
         "train_examples": len(train),
         "val_examples": len(val),
+        "epochs": epochs,
+        "warm_start": init_from is not None,
         "train_seconds": round(seconds, 1),
         "val_loss": round(val_loss, 4),
         "parameters": model.num_parameters(),
@@ -194,6 +222,22 @@ def _train_local_planner(train: list[TrainExample], val: list[TrainExample], par
 
     shutil.rmtree(out_dir / "trainer", ignore_errors=True)
     return meta
+
+
+def _gpt2_config(params, tokenizer) -> GPT2Config:
+    return GPT2Config(
+        vocab_size=len(tokenizer),
+        n_positions=params.max_length,
+        n_layer=params.n_layer,
+        n_head=params.n_head,
+        n_embd=params.n_embd,
+        resid_pdrop=params.dropout,
+        embd_pdrop=params.dropout,
+        attn_pdrop=params.dropout,
+        bos_token_id=tokenizer.bos_token_id,
+        eos_token_id=tokenizer.eos_token_id,
+        pad_token_id=tokenizer.pad_token_id,
+    )
 
 
 def ground(action: Action, known: dict[int, str]) -> Action:
@@ -312,6 +356,8 @@ class LocalPlanner:
         if threads:
             torch.set_num_threads(threads)
         self.meta = meta
+        prompt = meta.get("prompt", {})
+        self.prompt_format = PromptFormat(prompt.get("history_shown", HISTORY_SHOWN), prompt.get("visited_rooms", False))
         self.num_beams = num_beams
         self.max_new_tokens = max_new_tokens
         self.usage = PlannerUsage()
@@ -351,7 +397,7 @@ class LocalPlanner:
         k = 2 * max(n, self.num_beams) + len(rejected)  # grounding merges beams that differ only in a name
         start = time.perf_counter()
         known = ctx.observation.known()
-        prompt, real = policy_prompt(ctx)
+        prompt, real = policy_prompt(ctx, self.prompt_format)
         beams = self._beams(prompt, k, frozenset(n for n, i in real.items() if i in known))
         self.usage.add(0, 0, time.perf_counter() - start)
         out, seen = [], set()
@@ -380,7 +426,7 @@ class LocalPlanner:
     def propose_batch(self, ctxs: list[PlannerContext]) -> list[Candidate]:
         """Greedy top-1 proposals for many contexts in one left-padded generate call (throughput)."""
         limit = self.model.config.n_positions - self.max_new_tokens
-        prompts = [policy_prompt(c) for c in ctxs]
+        prompts = [policy_prompt(c, self.prompt_format) for c in ctxs]
         enc = [self.tokenizer(p, add_special_tokens=False)["input_ids"][-limit:] for p, _ in prompts]
         known = [c.observation.known() for c in ctxs]
         visible = [{n for n, i in real.items() if i in k} for k, (_, real) in zip(known, prompts)]
@@ -427,17 +473,17 @@ class LocalPlanner:
         return plan
 
 
-def demonstrations(episodes, max_examples: int | None = None) -> list[TrainExample]:
+def demonstrations(episodes, fmt: PromptFormat = PromptFormat(), max_examples: int | None = None) -> list[TrainExample]:
     """(prompt, next expert action) for every step of every expert plan, plus `done` at the end."""
-    from pipeline.tasks.replay import DONE, expert_steps
+    from pipeline.tasks.replay import expert_steps
 
-    out = []
-    for ep in episodes:
-        for step in expert_steps(ep):
-            ctx = PlannerContext(ep.goal, ep.goal_text, step.observation, step.history, [], ep.goal_classes())
-            text, _ = anonymize_ids(prompt_text(ctx) + (short_action(step.action) if step.action else DONE))
-            prompt, _, target = text.rpartition(SEP)
-            out.append(TrainExample(prompt + SEP, target))
+    out = [
+        training_example(
+            PlannerContext(ep.goal, ep.goal_text, step.observation, step.history, [], ep.goal_classes()), step.action, fmt
+        )
+        for ep in episodes
+        for step in expert_steps(ep)
+    ]
     if max_examples is not None and len(out) > max_examples:
         import random
 

@@ -81,6 +81,7 @@ class _Expert:
         self.trip_size = trip_size
         self.plan: list[str] = []
         self.rooms = {n.id for n in env.state.get_nodes_by_attr("category", "Rooms")}
+        self.start: VirtualHomeEnv | None = None  # the episode's initial state, made when first needed
 
     @property
     def state(self) -> EnvironmentState:
@@ -133,6 +134,8 @@ class _Expert:
         self.near_then(_act(self.state, "OPEN", container), container)
 
     def fetch(self, obj: int) -> None:
+        if obj in _held(self.state, self.env.char_id):
+            return
         for c in _closed_containers(self.state, obj):
             self.ensure_open(c)
         self.near_then(_act(self.state, "GRAB", obj), obj)
@@ -157,7 +160,8 @@ class _Expert:
                 for n in state.get_nodes_by_attr("class_name", p.obj)
                 if n.id not in reserved and not _serves(state, self.episode, n.id)
             ]
-            free.sort(key=lambda i: (bool(_closed_containers(state, i)), i))
+            held = _held(state, self.env.char_id)
+            free.sort(key=lambda i: (i not in held, bool(_closed_containers(state, i)), i))
             if len(free) < need:
                 self.fail(f"only {len(free)} free {p.obj} for {p.key()}")
             for i in free[:need]:
@@ -165,11 +169,94 @@ class _Expert:
                 moves.append((i, p.kind, p.target_id))
         return moves
 
+    def needs_opening(self, kind: str, target: int) -> bool:
+        t = self.state.get_node(target)
+        return kind == "INSIDE" and "CAN_OPEN" in {p.name for p in t.properties} and State.CLOSED in t.states
+
+    def put_away(self, obj: int) -> None:
+        """Put a held object back where the episode started it; one that stood only in a room (a chair) goes
+        on a surface of the room the agent is in."""
+        place = self.initial_place(obj)
+        if place is not None:
+            self.deliver(obj, *place)
+            return
+        here = min(set(self.state.get_node_ids_from(self.env.char_id, Relation.INSIDE)) & self.rooms)
+        surfaces = [
+            n.id
+            for n in self.state.get_nodes()
+            if n.id != obj
+            and "SURFACES" in {p.name for p in n.properties}
+            and here in self.state.get_node_ids_from(n.id, Relation.INSIDE)
+            and not unseen_ids(self.state, self.env.char_id, [n.id], self.rooms)
+        ]
+        state, length = self.state, len(self.plan)
+        for surface in sorted(surfaces):
+            try:
+                self.near_then(_act(self.state, "PUTBACK", obj, surface), surface)
+                return
+            except ExpertError:
+                self.env.restore(state)
+                del self.plan[length:]
+        self.fail(f"no place to put down held object {obj}")
+
+    def initial_place(self, obj: int) -> tuple[str, int] | None:
+        """(ON/INSIDE, place) of `obj` in the episode's initial state; None when it stood in a room only."""
+        if self.start is None:
+            self.start, _ = self.episode.make_env()
+        s = self.start.state
+        for rel in (Relation.ON, Relation.INSIDE):
+            places = sorted(i for i in s.get_node_ids_from(obj, rel) if s.get_node(i).category != "Rooms")
+            if places:
+                return rel.name, places[0]
+        return None
+
+    def settle_hands(self) -> None:
+        """From a state the policy reached: deliver what is held and serves a move, put the rest back, so
+        every trip starts with free hands. A delivery that must open a closed target waits until a hand is free."""
+        while held := _held(self.state, self.env.char_id):
+            moves = {o: (k, t) for o, k, t in self.choose_objects() if o in held}
+            ready = [o for o in sorted(held) if o in moves and not self.needs_opening(*moves[o])]
+            if ready:
+                self.deliver(ready[0], *moves[ready[0]])
+            elif len(held) == 1 and next(iter(held)) in moves:
+                o = next(iter(held))
+                self.deliver(o, *moves[o])
+            else:
+                spare = [o for o in sorted(held) if o not in moves] or sorted(held)
+                placeable = [
+                    o for o in spare if len(held) == 1 or not self.needs_opening(*(self.initial_place(o) or ("ON", o)))
+                ]
+                self.put_away((placeable or spare)[0])
+
+    def put_away_spares(self) -> None:
+        """Put back what is held and serves no move."""
+        needed = {o for o, _, _ in self.choose_objects()}
+        for o in sorted(_held(self.state, self.env.char_id) - needed):
+            self.put_away(o)
+
     def run(self) -> list[str]:
+        """The plan from the current state. What is held joins the first trip to its target; when that cannot
+        work (hands full with objects for two targets, a closed target and no free hand) the hands are emptied
+        first (`settle_hands`)."""
+        start = self.state
+        try:
+            return self._run(settle=False)
+        except ExpertError:
+            if not _held(start, self.env.char_id):
+                raise
+            self.env.restore(start)
+            self.plan = []
+            return self._run(settle=True)
+
+    def _run(self, settle: bool) -> list[str]:
+        self.settle_hands() if settle else self.put_away_spares()
         moves = self.choose_objects()
+        held = _held(self.state, self.env.char_id)
         by_target: dict[tuple[str, int], list[int]] = {}
+        for obj, kind, target in sorted(moves, key=lambda m: m[0] not in held):  # stable: targets of held first
+            by_target.setdefault((kind, target), [])
         for obj, kind, target in moves:
-            by_target.setdefault((kind, target), []).append(obj)
+            by_target[(kind, target)].append(obj)
         for (kind, target), objs in by_target.items():
             for trip in (objs[i : i + self.trip_size] for i in range(0, len(objs), self.trip_size)):
                 if len(trip) == 2 and kind == "INSIDE":
@@ -200,24 +287,42 @@ class _Expert:
 
 
 def expert_plan(episode: Episode, env: VirtualHomeEnv | None = None) -> list[str]:
-    """A short plan (script lines) that reaches the episode's goal; raises ExpertError otherwise.
+    """A short plan (script lines) that reaches the episode's goal from its initial state; raises ExpertError otherwise."""
+    env, _ = episode.make_env(env)
+    return expert_plan_from(episode, env)
+
+
+def expert_plan_from(episode: Episode, env: VirtualHomeEnv) -> list[str]:
+    """A short plan from the state `env` is in now (any state a policy can reach: objects in hand, in the
+    wrong place, containers left open); [] when the goal already holds. `env` is left in that state.
 
     Carrying two objects per trip is usually shorter; carrying one (and opening a closed target on
     arrival with the free hand) sometimes is: then both are simulated and the shorter plan is kept."""
-    env, _ = episode.make_env(env)
+    start = env.state
+    if episode.goal.holds(start):
+        return []
     # the only case where one object per trip can win: two or more objects go into a closed container
     closed_inside = [
         p
         for p in episode.goal.predicates
-        if p.kind == "INSIDE" and p.count - p.progress(env.state) > 1 and State.CLOSED in env.node(p.target_id).states
+        if p.kind == "INSIDE" and p.count - p.progress(start) > 1 and State.CLOSED in env.node(p.target_id).states
     ]
-    best = _Expert(episode, env, 2).run()
-    if closed_inside:
-        env, _ = episode.make_env(env)
-        plan = _Expert(episode, env, 1).run()
-        if len(plan) < len(best):
-            best = plan
+    try:
+        best = _Expert(episode, env, 2).run()
+        if closed_inside:
+            env.restore(start)
+            plan = _Expert(episode, env, 1).run()
+            if len(plan) < len(best):
+                best = plan
+    finally:
+        env.restore(start)
     return best
+
+
+def expert_next_action(episode: Episode, env: VirtualHomeEnv) -> Action | None:
+    """The expert's next action from the state `env` is in (None: the goal holds, the expert would stop)."""
+    plan = expert_plan_from(episode, env)
+    return parse_action(plan[0]) if plan else None
 
 
 def unseen_ids(state: EnvironmentState, char_id: int, ids, rooms: set[int] | None = None) -> list[int]:

@@ -126,3 +126,28 @@ def test_verify_plan_rejects_a_broken_plan_naming_the_episode(apartment1):
     # the plate (bedroom table 107 is the target; the character starts in the bathroom) must be seen first
     with pytest.raises(ExpertError, match="cannot see"):
         verify_plan(ep, [line for line in plan if "<dining_room>" not in line and "<bedroom>" not in line])
+
+
+def test_expert_finishes_the_task_from_states_a_bad_policy_reaches(built):
+    """Objects in hand (one or two), in the wrong place, containers left open, walks abandoned: from each
+    such state of a random policy's rollouts, the expert's plan executes step by step and reaches the goal."""
+    from pipeline.env.environment import VirtualHomeEnv
+    from pipeline.planners.dagger import visited_states
+    from pipeline.tasks.expert import expert_plan_from
+    from tests.planners.bad_policy import RandomPlanner
+
+    episodes_dir, _ = built
+    env = VirtualHomeEnv()
+    checked, two_held, one_held = 0, 0, 0
+    for k, ep in enumerate(load_split(episodes_dir / "episodes" / "train.parquet")):
+        ep.make_env(env)
+        for v in visited_states(ep, RandomPlanner(k), 30, k)[::2]:
+            env.restore(v.state)
+            held = len(v.context.observation.holding)
+            plan = expert_plan_from(ep, env)
+            assert env.state is v.state  # planning leaves the state as it found it
+            for line in plan:
+                assert env.step(line).executed, (ep.episode_id, line)
+            assert ep.goal.holds(env.state), ep.episode_id
+            checked, two_held, one_held = checked + 1, two_held + (held == 2), one_held + (held == 1)
+    assert checked >= 50 and two_held >= 10 and one_held >= 10, (checked, two_held, one_held)

@@ -1,0 +1,154 @@
+"""Training the local policy on its own states: DAgger (Ross, Gordon and Bagnell 2011).
+
+Round 0 trains on the expert's demonstrations. Each later round rolls the current policy out on train
+episodes (as the LID method runs it), labels every state it visited with the expert's next action from
+that state (`expert_next_action`), and trains on the union of all rounds' examples, on from the last
+round's model. Each round's policy is scored on validation episodes; the best round is kept.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from pipeline.agents.baselines import LIDAgent
+from pipeline.agents.rollout import _executed_as, rollout
+from pipeline.env.environment import VirtualHomeEnv
+from pipeline.planners.base import PlannerContext
+from pipeline.planners.local import LocalPlanner, PromptFormat, TrainExample, training_example
+from pipeline.tasks.episode import Episode
+from pipeline.tasks.expert import ExpertError, expert_next_action
+
+
+@dataclass
+class VisitedState:
+    episode: Episode
+    state: object  # the simulator state (EnvironmentState), before the policy's action
+    context: PlannerContext
+
+
+def visited_states(episode: Episode, planner, max_steps: int, seed: int) -> list[VisitedState]:
+    """Every state the LID agent with `planner` decides in on `episode`, rebuilt by replaying the actions its
+    record says were sent (the simulator is deterministic; a failed action leaves the state as it was)."""
+    record = rollout(episode, LIDAgent(planner), max_steps, seed)
+    env, obs = episode.make_env()
+    history: list[str] = []
+    out = []
+    for step in record.step_records:
+        ctx = PlannerContext(episode.goal, episode.goal_text, obs, list(history), [], episode.goal_classes())
+        out.append(VisitedState(episode, env.state, ctx))
+        if step.action is None:
+            continue
+        if env.step(step.action).executed:
+            item = _executed_as(step.action)
+            if item is not None:
+                history.append(item)
+            obs = env.observe()
+    if episode.goal.holds(env.state) != record.success:
+        raise RuntimeError(f"episode {episode.episode_id}: replaying the rollout did not reach the state it ended in")
+    if record.success:  # where the goal holds the expert's label is the stop word
+        ctx = PlannerContext(episode.goal, episode.goal_text, obs, list(history), [], episode.goal_classes())
+        out.append(VisitedState(episode, env.state, ctx))
+    return out
+
+
+def expert_labels(states: list[VisitedState], fmt: PromptFormat) -> list[TrainExample]:
+    """Each visited state with the expert's next action from it; raises ExpertError (naming the episode) if the
+    expert cannot finish the task from a state the policy reached."""
+    env, current, out = VirtualHomeEnv(), None, []
+    for v in states:
+        if v.episode is not current:  # the apartment's executor; the state is then the visited one
+            current, _ = v.episode, v.episode.make_env(env)
+        env.restore(v.state)
+        try:
+            action = expert_next_action(v.episode, env)
+        except ExpertError as e:
+            raise ExpertError(f"from a state the policy reached (history {v.context.history[-4:]}): {e}") from None
+        out.append(training_example(v.context, action, fmt))
+    return out
+
+
+def aggregate(
+    planner, episodes: list[Episode], fmt: PromptFormat, step_limit, seed: int, desc: str = "rollouts"
+) -> tuple[list[TrainExample], dict]:
+    """Roll `planner` out on `episodes`, label what it visited; returns the examples and the rollouts' stats."""
+    examples, successes, visited = [], 0, 0
+    for k, ep in enumerate(tqdm(episodes, desc=desc, unit="episode")):
+        states = visited_states(ep, planner, step_limit(len(ep.expert_plan)), seed + k)
+        successes += bool(states) and ep.goal.holds(states[-1].state)
+        visited += len(states)
+        examples.extend(expert_labels(states, fmt))
+    return examples, {"episodes": len(episodes), "successes": successes, "visited_states": visited}
+
+
+def policy_success(planner, episodes: list[Episode], step_limit, seed: int, desc: str = "validation") -> dict:
+    """The LID agent's SR and mean goal progress with `planner` on `episodes`."""
+    sr, progress = 0, 0.0
+    for k, ep in enumerate(tqdm(episodes, desc=desc, unit="episode")):
+        rec = rollout(ep, LIDAgent(planner), step_limit(len(ep.expert_plan)), seed + k)
+        sr += rec.success
+        progress += sum(rec.goal_progress) / max(1, sum(rec.goal_counts))
+    n = len(episodes)
+    return {"episodes": n, "successes": sr, "sr": round(100 * sr / n, 1), "goal_progress": round(100 * progress / n, 1)}
+
+
+def union(*parts: list[TrainExample]) -> list[TrainExample]:
+    """The examples of all parts, each distinct (prompt, target) once, in first-seen order."""
+    seen, out = set(), []
+    for part in parts:
+        for e in part:
+            if (e.prompt, e.target) not in seen:
+                seen.add((e.prompt, e.target))
+                out.append(e)
+    return out
+
+
+def train_with_dagger(
+    demos: list[TrainExample],
+    val_examples: list[TrainExample],
+    train_episodes: list[Episode],
+    val_episodes: list[Episode],
+    params,
+    step_limit,
+    num_candidates: int,
+    out_dir: str | Path,
+    train_fn=None,
+) -> dict:
+    """Round 0 on `demos`, then `params.dagger.rounds` aggregation rounds; writes the best round's model to out_dir
+    and returns the meta with every round's validation score."""
+    from pipeline.planners.local import train_local_planner
+
+    train_fn = train_fn or train_local_planner
+    d, fmt = params.dagger, PromptFormat.from_params(params)
+    out_dir = Path(out_dir)
+    work = out_dir.parent / (out_dir.name + ".rounds")
+    shutil.rmtree(work, ignore_errors=True)
+    rng = random.Random(params.seed)
+    data, rounds, prev = list(demos), [], None
+    for r in range(d.rounds + 1):
+        added = {}
+        if r > 0:
+            gatherer = LocalPlanner(prev, num_beams=d.rollout_beams)
+            eps = rng.sample(train_episodes, min(d.episodes_per_round, len(train_episodes)))
+            new, added = aggregate(gatherer, eps, fmt, step_limit, params.seed + 1000 * r, f"round {r} rollouts")
+            before = len(data)
+            data = union(data, new)
+            added |= {"labelled": len(new), "new_examples": len(data) - before}
+        meta = train_fn(data, val_examples, params, work / f"round{r}", init_from=prev, epochs=None if r == 0 else d.epochs)
+        prev = work / f"round{r}"
+        val = policy_success(LocalPlanner(prev, num_beams=num_candidates), val_episodes, step_limit, 0, f"round {r} validation")
+        rounds.append({"round": r, "examples": len(data), "train_seconds": meta["train_seconds"],
+                       "val_loss": meta["val_loss"], "aggregation": added, "validation": val})
+    best = max(rounds, key=lambda x: (x["validation"]["successes"], x["validation"]["goal_progress"], -x["round"]))
+    shutil.rmtree(out_dir, ignore_errors=True)
+    shutil.copytree(work / f"round{best['round']}", out_dir)
+    shutil.rmtree(work, ignore_errors=True)
+    meta = json.loads((out_dir / "planner_meta.json").read_text())
+    meta["dagger"] = {"rounds": rounds, "kept_round": best["round"], "selected_by": "validation SR, then goal progress"}
+    (out_dir / "planner_meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    return meta

@@ -1,0 +1,112 @@
+"""DAgger for the local policy: states from the policy's own rollouts, labelled by the expert, added to the data;
+the kept round is the one validation scores best; prompts render alike in training and online."""
+
+import json
+
+import pytest
+
+from pipeline.env.actions import Action
+from pipeline.planners.base import PlannerContext
+from pipeline.planners.dagger import aggregate, train_with_dagger, union, visited_states
+from pipeline.planners.local import LocalPlanner, PromptFormat, TrainExample, demonstrations, policy_prompt
+from pipeline.tasks.replay import expert_steps
+from pipeline.text import short_action
+from tests.fixtures import kitchen_episode
+from tests.params_helpers import section
+from tests.planners.bad_policy import RandomPlanner
+from tests.training_helpers import one_training_thread
+
+EPISODES = [kitchen_episode(1, "a"), kitchen_episode(2, "b"), kitchen_episode(1, "c", into="table")]
+
+
+def test_replayed_states_are_the_states_the_rollout_decided_in():
+    ep = EPISODES[1]
+    states = visited_states(ep, RandomPlanner(0), 12, 0)
+    assert len(states) >= 2
+    for a, b in zip(states, states[1:]):  # the history grows by the executed actions only
+        assert b.context.history[: len(a.context.history)] == a.context.history
+
+
+def test_one_round_adds_labelled_states_the_expert_never_visits():
+    fmt = PromptFormat()
+    demos = demonstrations(EPISODES, fmt)
+    new, stats = aggregate(RandomPlanner(1), EPISODES, fmt, lambda n: 12, seed=0)
+    assert stats["visited_states"] == len(new) > 0
+    unseen = {e.prompt for e in new} - {e.prompt for e in demos}
+    assert unseen  # states off the expert's path
+    merged = union(demos, new)
+    assert len(merged) > len(demos) and merged[: len(demos)] == demos
+    assert len(union(merged, merged)) == len(merged)
+
+
+def test_labels_on_the_experts_own_path_are_its_next_actions():
+    """Labelling a state the expert itself passes through gives the expert's action there."""
+    from pipeline.planners.dagger import VisitedState, expert_labels
+
+    from pipeline.tasks.expert import expert_plan
+
+    ep = kitchen_episode(2, "d")
+    ep.expert_plan = expert_plan(ep)  # the fixture's hand-written plan is not the expert's
+    visited = [
+        VisitedState(ep, s.env.state, PlannerContext(ep.goal, ep.goal_text, s.observation, s.history, [], ep.goal_classes()))
+        for s in expert_steps(ep)  # the state is read while the replay stands at it
+    ]
+    assert expert_labels(visited, PromptFormat()) == demonstrations([ep])
+
+
+
+@pytest.fixture(scope="module")
+def dagger_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("dagger") / "planner"
+    params = section(
+        "planner.local",
+        n_layer=1,
+        n_head=2,
+        n_embd=32,
+        epochs=3,
+        batch_size=8,
+        max_length=256,
+        history_shown=None,
+        visited_rooms=True,
+        dagger=section("planner.local.dagger", rounds=1, episodes_per_round=2, epochs=1, validation_episodes=2).model_dump(),
+    )
+    fmt = PromptFormat.from_params(params)
+    with one_training_thread():
+        meta = train_with_dagger(
+            demonstrations(EPISODES, fmt), demonstrations(EPISODES, fmt)[:4], EPISODES, EPISODES[:2], params,
+            lambda n: 8, 2, out,
+        )
+    return out, meta
+
+
+def test_dagger_keeps_the_round_validation_scores_best(dagger_run):
+    out, meta = dagger_run
+    rounds = meta["dagger"]["rounds"]
+    assert [r["round"] for r in rounds] == [0, 1]
+    assert rounds[1]["examples"] >= rounds[0]["examples"]
+    assert rounds[1]["aggregation"]["labelled"] > 0
+    best = max(rounds, key=lambda r: (r["validation"]["successes"], r["validation"]["goal_progress"], -r["round"]))
+    assert meta["dagger"]["kept_round"] == best["round"]
+    on_disk = json.loads((out / "planner_meta.json").read_text())
+    assert on_disk["dagger"]["kept_round"] == best["round"]
+    assert not (out.parent / "planner.rounds").exists()  # the other rounds are not left behind
+
+
+def test_history_and_memory_render_the_same_for_training_and_online(dagger_run):
+    out, _ = dagger_run
+    planner = LocalPlanner(out)
+    assert planner.prompt_format == PromptFormat(history_shown=None, visited_rooms=True)
+    ep = EPISODES[1]
+    *_, last = expert_steps(ep, include_final=False)
+    assert len(last.history) > 4  # more than the default window, so the whole history shows
+    ctx = PlannerContext(ep.goal, ep.goal_text, last.observation, last.history, [], ep.goal_classes())
+    trained_on = [e for e in demonstrations([ep], planner.prompt_format) if e.target == _anon_target(ctx, last.action)]
+    online, _ = policy_prompt(ctx, planner.prompt_format)
+    assert online in {e.prompt for e in trained_on}
+    assert "visited: " in online and online.count(" ; ") == len(last.history) - 1
+
+
+def _anon_target(ctx: PlannerContext, action: Action) -> str:
+    from pipeline.planners.local import training_example
+
+    return training_example(ctx, action, PromptFormat(None, True)).target
