@@ -5,7 +5,12 @@ Speed: proposals/s single (greedy, beam) and batched. Accuracy: on the expert st
 how often the greedy proposal is the expert's action (`top1`) and how often the expert's action is among the k
 beam candidates that DDCG's critics choose from (`in_top4`, `in_top8`: `--widths`), both per expert verb too.
 
-Usage: python scripts/bench_planner.py [--model models/planner] [--episodes data/episodes/validation.parquet]"""
+With `--baseline DIR` a second checkpoint is measured in the same run (before/after). With
+`--own-state-episodes N`, per split, on the states of the planner's own LID rollouts: the expert's next action as
+its top proposal and among its top 4, and its top-1 proposals that are infeasible or poor
+(`pipeline.planners.dagger.own_state_metrics`).
+
+Usage: python scripts/bench_planner.py [--model models/planner] [--baseline DIR] [--own-state-episodes 30]"""
 
 from __future__ import annotations
 
@@ -21,9 +26,11 @@ import torch  # noqa: E402
 
 from pipeline.evaluation.flow import spread  # noqa: E402
 from pipeline.planners.base import PlannerContext  # noqa: E402
-from pipeline.planners.local import LocalPlanner  # noqa: E402
+from pipeline.config import load_params  # noqa: E402
+from pipeline.planners.dagger import own_state_metrics  # noqa: E402
+from pipeline.planners.local import LocalPlanner, policy_prompt  # noqa: E402
 from pipeline.tasks.replay import expert_steps  # noqa: E402
-from pipeline.tasks.splits import load_split  # noqa: E402
+from pipeline.tasks.splits import TEST_SPLITS, load_split  # noqa: E402
 from pipeline.text import short_action  # noqa: E402
 
 
@@ -68,13 +75,48 @@ def rate(fn, items) -> float:
     return len(items) / (time.perf_counter() - start)
 
 
+def prompt_tokens(planner: LocalPlanner, ctxs: list[PlannerContext]) -> dict:
+    lengths = sorted(
+        len(planner.tokenizer(policy_prompt(c, planner.prompt_format)[0], add_special_tokens=False)["input_ids"])
+        for c in ctxs
+    )
+    return {"mean": round(sum(lengths) / len(lengths), 1), "max": lengths[-1]}
+
+
+def measure(model: str, args, ctxs, splits: dict[str, Path]) -> dict:
+    fresh = lambda: LocalPlanner(model, num_beams=4)  # noqa: E731  (new planner: no cached beams)
+    p1, p4, pb = fresh(), fresh(), fresh()
+    out = {
+        "prompt": p1.prompt_format.__dict__,
+        "prompt_tokens": prompt_tokens(p1, ctxs),
+        "greedy_single_per_s": round(rate(lambda cs: [p1.propose_batch([c]) for c in cs], ctxs), 1),
+        "beam4_single_per_s": round(rate(lambda cs: [p4.propose(c, 4) for c in cs], ctxs), 1),
+        "greedy_batched16_per_s": round(
+            rate(lambda cs: [pb.propose_batch(cs[i : i + 16]) for i in range(0, len(cs), 16)], ctxs), 1
+        ),
+    }
+    out["next_action"] = {
+        s: next_action_accuracy(fresh(), path, args.accuracy_episodes, tuple(args.widths)) for s, path in splits.items()
+    }
+    if args.own_state_episodes:
+        limit = load_params("params.yaml").evaluation.step_limit
+        out["own_states"] = {
+            s: own_state_metrics(fresh(), spread(load_split(path), args.own_state_episodes), limit)
+            for s, path in splits.items()
+        }
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--model", default="models/planner")
+    ap.add_argument("--baseline", help="a second planner checkpoint measured in the same run (before/after)")
     ap.add_argument("--episodes", default="data/episodes/validation.parquet")
+    ap.add_argument("--test-episodes", default="data/test_episodes", help="folder of the test splits, if built")
     ap.add_argument("--n", type=int, default=64)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--accuracy-episodes", type=int, default=30)
+    ap.add_argument("--own-state-episodes", type=int, default=0, help="LID rollouts per split for `own_states`")
     ap.add_argument(
         "--widths", type=int, nargs="+", default=[4, 8], help="candidate counts to check the expert against"
     )
@@ -82,22 +124,17 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     ctxs = contexts(args.episodes, args.n)
-    fresh = lambda: LocalPlanner(args.model, num_beams=4)  # noqa: E731  (new planner: no cached beams)
-    p1, p4, pb = fresh(), fresh(), fresh()
-    out = {
-        "torch_threads": args.threads,
-        "contexts": len(ctxs),
-        "greedy_single_per_s": round(rate(lambda cs: [p1.propose_batch([c]) for c in cs], ctxs), 1),
-        "beam4_single_per_s": round(rate(lambda cs: [p4.propose(c, 4) for c in cs], ctxs), 1),
-        "greedy_batched16_per_s": round(
-            rate(lambda cs: [pb.propose_batch(cs[i : i + 16]) for i in range(0, len(cs), 16)], ctxs), 1
-        ),
-    }
-    split_dir = Path(args.episodes).parent
-    out["next_action"] = {
-        s: next_action_accuracy(fresh(), split_dir / f"{s}.parquet", args.accuracy_episodes, tuple(args.widths))
-        for s in ("validation", "in_distribution", "novel_scenes", "novel_tasks")
-    }
+    splits = {"validation": Path(args.episodes)}
+    splits |= {s: p for s in TEST_SPLITS if (p := Path(args.test_episodes) / f"{s}.parquet").exists()}
+    models = {"after": args.model, **({"before": args.baseline} if args.baseline else {})}
+    out = {"torch_threads": args.threads, "contexts": len(ctxs), "models": {}}
+    for name, model in models.items():
+        out["models"][name] = {"path": model, **measure(model, args, ctxs, splits)}
+    if args.baseline:
+        a, b = out["models"]["after"], out["models"]["before"]
+        out["after_over_before"] = {
+            k: round(a[k] / b[k], 2) for k in ("greedy_single_per_s", "beam4_single_per_s", "greedy_batched16_per_s")
+        }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(json.dumps(out, indent=2))

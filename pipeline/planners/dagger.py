@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import random
 import shutil
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from tqdm import tqdm
@@ -22,7 +22,7 @@ from pipeline.env.environment import VirtualHomeEnv
 from pipeline.planners.base import PlannerContext
 from pipeline.planners.local import LocalPlanner, PromptFormat, TrainExample, training_example
 from pipeline.tasks.episode import Episode
-from pipeline.tasks.expert import ExpertError, expert_next_action
+from pipeline.tasks.expert import ExpertError, Unsolvable, expert_next_action
 
 
 @dataclass
@@ -57,9 +57,18 @@ def visited_states(episode: Episode, planner, max_steps: int, seed: int) -> list
     return out
 
 
-def expert_labels(states: list[VisitedState], fmt: PromptFormat) -> list[TrainExample]:
-    """Each visited state with the expert's next action from it; raises ExpertError (naming the episode) if the
-    expert cannot finish the task from a state the policy reached."""
+@dataclass
+class LabelStats:
+    labelled: int = 0
+    dead_ends: int = 0  # states from which no plan exists (`Unsolvable`): not labelled
+    expert_failures: list[str] = field(default_factory=list)  # an expert bug: should stay empty (tested)
+
+
+def expert_labels(states: list[VisitedState], fmt: PromptFormat, stats: LabelStats | None = None) -> list[TrainExample]:
+    """Each visited state with the expert's next action from it. A dead end is skipped and counted; a state the
+    expert fails on otherwise is skipped and its error kept in `stats.expert_failures`, so a long training run
+    reports it instead of dying on it."""
+    stats = stats if stats is not None else LabelStats()
     env, current, out = VirtualHomeEnv(), None, []
     for v in states:
         if v.episode is not current:  # the apartment's executor; the state is then the visited one
@@ -67,8 +76,13 @@ def expert_labels(states: list[VisitedState], fmt: PromptFormat) -> list[TrainEx
         env.restore(v.state)
         try:
             action = expert_next_action(v.episode, env)
+        except Unsolvable:
+            stats.dead_ends += 1
+            continue
         except ExpertError as e:
-            raise ExpertError(f"from a state the policy reached (history {v.context.history[-4:]}): {e}") from None
+            stats.expert_failures.append(f"history {v.context.history[-4:]}: {e}"[:600])
+            continue
+        stats.labelled += 1
         out.append(training_example(v.context, action, fmt))
     return out
 
@@ -77,13 +91,20 @@ def aggregate(
     planner, episodes: list[Episode], fmt: PromptFormat, step_limit, seed: int, desc: str = "rollouts"
 ) -> tuple[list[TrainExample], dict]:
     """Roll `planner` out on `episodes`, label what it visited; returns the examples and the rollouts' stats."""
-    examples, successes, visited = [], 0, 0
+    examples, successes, visited, labels = [], 0, 0, LabelStats()
     for k, ep in enumerate(tqdm(episodes, desc=desc, unit="episode")):
         states = visited_states(ep, planner, step_limit(len(ep.expert_plan)), seed + k)
         successes += bool(states) and ep.goal.holds(states[-1].state)
         visited += len(states)
-        examples.extend(expert_labels(states, fmt))
-    return examples, {"episodes": len(episodes), "successes": successes, "visited_states": visited}
+        examples.extend(expert_labels(states, fmt, labels))
+    return examples, {
+        "episodes": len(episodes),
+        "successes": successes,
+        "visited_states": visited,
+        "dead_ends": labels.dead_ends,
+        "expert_failures": len(labels.expert_failures),
+        "expert_failure_examples": labels.expert_failures[:3],
+    }
 
 
 def policy_success(planner, episodes: list[Episode], step_limit, seed: int, desc: str = "validation") -> dict:
@@ -139,11 +160,23 @@ def train_with_dagger(
             before = len(data)
             data = union(data, new)
             added |= {"labelled": len(new), "new_examples": len(data) - before}
-        meta = train_fn(data, val_examples, params, work / f"round{r}", init_from=prev, epochs=None if r == 0 else d.epochs)
+        meta = train_fn(
+            data, val_examples, params, work / f"round{r}", init_from=prev, epochs=None if r == 0 else d.epochs
+        )
         prev = work / f"round{r}"
-        val = policy_success(LocalPlanner(prev, num_beams=num_candidates), val_episodes, step_limit, 0, f"round {r} validation")
-        rounds.append({"round": r, "examples": len(data), "train_seconds": meta["train_seconds"],
-                       "val_loss": meta["val_loss"], "aggregation": added, "validation": val})
+        val = policy_success(
+            LocalPlanner(prev, num_beams=num_candidates), val_episodes, step_limit, 0, f"round {r} validation"
+        )
+        rounds.append(
+            {
+                "round": r,
+                "examples": len(data),
+                "train_seconds": meta["train_seconds"],
+                "val_loss": meta["val_loss"],
+                "aggregation": added,
+                "validation": val,
+            }
+        )
     best = max(rounds, key=lambda x: (x["validation"]["successes"], x["validation"]["goal_progress"], -x["round"]))
     shutil.rmtree(out_dir, ignore_errors=True)
     shutil.copytree(work / f"round{best['round']}", out_dir)
@@ -152,3 +185,47 @@ def train_with_dagger(
     meta["dagger"] = {"rounds": rounds, "kept_round": best["round"], "selected_by": "validation SR, then goal progress"}
     (out_dir / "planner_meta.json").write_text(json.dumps(meta, indent=2) + "\n")
     return meta
+
+
+def own_state_metrics(planner, episodes: list[Episode], step_limit, seed: int = 0) -> dict:
+    """On the states the LID agent visits with `planner`: how often the expert's next action is the top proposal
+    and among the top 4, and the share of top-1 proposals that are infeasible (the simulator refuses them) or
+    poor (feasible but not the expert's action, or a stop before the goal holds). Percentages, over the decision
+    states where the goal does not hold."""
+    env, current = VirtualHomeEnv(), None
+    n = top1 = top4 = infeasible = poor = 0
+    for k, ep in enumerate(tqdm(episodes, desc="own states", unit="episode")):
+        for v in visited_states(ep, planner, step_limit(len(ep.expert_plan)), seed + k):
+            if ep.goal.holds(v.state):
+                continue
+            if ep is not current:
+                current, _ = ep, ep.make_env(env)
+            env.restore(v.state)
+            try:
+                expert = expert_next_action(ep, env)
+            except Unsolvable:  # a dead end: no expert action to compare with
+                continue
+            target = training_example(v.context, expert, PromptFormat()).target  # anonymised ids, as the policy writes
+            cands = planner.propose(v.context, 4)
+            texts = [
+                training_example(v.context, c.action, PromptFormat()).target if c.action else c.text for c in cands
+            ]
+            n += 1
+            top1 += bool(texts) and texts[0] == target
+            top4 += target in texts
+            if cands and cands[0].action is not None:
+                env.restore(v.state)
+                ok = env.simulate(cands[0].action)[0].executed
+                infeasible += not ok
+                poor += ok and texts[0] != target
+            elif cands:  # a premature stop is poor, text that is no action infeasible
+                poor += cands[0].text == "done"
+                infeasible += cands[0].text != "done"
+    pct = lambda k: round(100 * k / n, 1) if n else None  # noqa: E731
+    return {
+        "states": n,
+        "expert_top1_pct": pct(top1),
+        "expert_in_top4_pct": pct(top4),
+        "top1_infeasible_pct": pct(infeasible),
+        "top1_poor_pct": pct(poor),
+    }

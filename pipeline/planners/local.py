@@ -71,7 +71,8 @@ class TrainExample:
 
 @dataclass(frozen=True)
 class PromptFormat:
-    """How much memory the policy's prompt carries; stored with the checkpoint, so online prompts render as in training."""
+    """How much memory the policy's prompt carries; stored with the checkpoint, so that online prompts render as
+    in training."""
 
     history_shown: int | None = HISTORY_SHOWN  # None: the whole history
     visited_rooms: bool = False
@@ -357,7 +358,9 @@ class LocalPlanner:
             torch.set_num_threads(threads)
         self.meta = meta
         prompt = meta.get("prompt", {})
-        self.prompt_format = PromptFormat(prompt.get("history_shown", HISTORY_SHOWN), prompt.get("visited_rooms", False))
+        self.prompt_format = PromptFormat(
+            prompt.get("history_shown", HISTORY_SHOWN), prompt.get("visited_rooms", False)
+        )
         self.num_beams = num_beams
         self.max_new_tokens = max_new_tokens
         self.usage = PlannerUsage()
@@ -479,7 +482,9 @@ def demonstrations(episodes, fmt: PromptFormat = PromptFormat(), max_examples: i
 
     out = [
         training_example(
-            PlannerContext(ep.goal, ep.goal_text, step.observation, step.history, [], ep.goal_classes()), step.action, fmt
+            PlannerContext(ep.goal, ep.goal_text, step.observation, step.history, [], ep.goal_classes()),
+            step.action,
+            fmt,
         )
         for ep in episodes
         for step in expert_steps(ep)

@@ -42,6 +42,12 @@ class ExpertError(RuntimeError):
     """The expert could not solve an episode (a generator or expert bug): names the episode."""
 
 
+class Unsolvable(ExpertError):
+    """No plan exists from this state: an object the goal needs is trapped (see `_trapped`). The simulator lets
+    an agent put an object INSIDE a closed container that cannot be opened (a kitchen counter), and then refuses
+    to grab it there. Episodes start solvable; a policy can reach such a dead end."""
+
+
 def _name(state: EnvironmentState, node_id: int) -> str:
     return state.get_node(node_id).class_name
 
@@ -56,13 +62,19 @@ def _held(state: EnvironmentState, char_id: int) -> set[int]:
     )
 
 
-def _closed_containers(state: EnvironmentState, node_id: int) -> list[int]:
+def _closed_containers(state: EnvironmentState, node_id: int, openable: bool = True) -> list[int]:
+    """The closed containers `node_id` is inside: the ones that can be opened (default), or the ones that cannot."""
     out = []
     for c in sorted(state.get_node_ids_from(node_id, Relation.INSIDE)):
         n = state.get_node(c)
-        if n.category != "Rooms" and State.CLOSED in n.states:
+        can_open = "CAN_OPEN" in {p.name for p in n.properties}
+        if n.category != "Rooms" and State.CLOSED in n.states and can_open == openable:
             out.append(c)
     return out
+
+
+def _trapped(state: EnvironmentState, node_id: int) -> bool:
+    return bool(_closed_containers(state, node_id, openable=False))
 
 
 def _serves(state: EnvironmentState, episode: Episode, node_id: int) -> bool:
@@ -158,11 +170,17 @@ class _Expert:
             free = [
                 n.id
                 for n in state.get_nodes_by_attr("class_name", p.obj)
-                if n.id not in reserved and not _serves(state, self.episode, n.id)
+                if n.id not in reserved and not _serves(state, self.episode, n.id) and not _trapped(state, n.id)
             ]
             held = _held(state, self.env.char_id)
             free.sort(key=lambda i: (i not in held, bool(_closed_containers(state, i)), i))
             if len(free) < need:
+                trapped = [n.id for n in state.get_nodes_by_attr("class_name", p.obj) if _trapped(state, n.id)]
+                if trapped:
+                    raise Unsolvable(
+                        f"episode {self.episode.episode_id}: only {len(free)} free {p.obj} for {p.key()}; "
+                        f"{trapped} are trapped in closed containers that cannot be opened"
+                    )
                 self.fail(f"only {len(free)} free {p.obj} for {p.key()}")
             for i in free[:need]:
                 reserved.add(i)
@@ -287,7 +305,8 @@ class _Expert:
 
 
 def expert_plan(episode: Episode, env: VirtualHomeEnv | None = None) -> list[str]:
-    """A short plan (script lines) that reaches the episode's goal from its initial state; raises ExpertError otherwise."""
+    """A short plan (script lines) that reaches the episode's goal from its initial state; raises ExpertError
+    otherwise."""
     env, _ = episode.make_env(env)
     return expert_plan_from(episode, env)
 

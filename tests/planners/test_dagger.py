@@ -8,9 +8,8 @@ import pytest
 from pipeline.env.actions import Action
 from pipeline.planners.base import PlannerContext
 from pipeline.planners.dagger import aggregate, train_with_dagger, union, visited_states
-from pipeline.planners.local import LocalPlanner, PromptFormat, TrainExample, demonstrations, policy_prompt
+from pipeline.planners.local import LocalPlanner, PromptFormat, demonstrations, policy_prompt
 from pipeline.tasks.replay import expert_steps
-from pipeline.text import short_action
 from tests.fixtures import kitchen_episode
 from tests.params_helpers import section
 from tests.planners.bad_policy import RandomPlanner
@@ -31,7 +30,8 @@ def test_one_round_adds_labelled_states_the_expert_never_visits():
     fmt = PromptFormat()
     demos = demonstrations(EPISODES, fmt)
     new, stats = aggregate(RandomPlanner(1), EPISODES, fmt, lambda n: 12, seed=0)
-    assert stats["visited_states"] == len(new) > 0
+    assert stats["expert_failures"] == 0
+    assert stats["visited_states"] == len(new) + stats["dead_ends"] and len(new) > 0
     unseen = {e.prompt for e in new} - {e.prompt for e in demos}
     assert unseen  # states off the expert's path
     merged = union(demos, new)
@@ -48,11 +48,12 @@ def test_labels_on_the_experts_own_path_are_its_next_actions():
     ep = kitchen_episode(2, "d")
     ep.expert_plan = expert_plan(ep)  # the fixture's hand-written plan is not the expert's
     visited = [
-        VisitedState(ep, s.env.state, PlannerContext(ep.goal, ep.goal_text, s.observation, s.history, [], ep.goal_classes()))
+        VisitedState(
+            ep, s.env.state, PlannerContext(ep.goal, ep.goal_text, s.observation, s.history, [], ep.goal_classes())
+        )
         for s in expert_steps(ep)  # the state is read while the replay stands at it
     ]
     assert expert_labels(visited, PromptFormat()) == demonstrations([ep])
-
 
 
 @pytest.fixture(scope="module")
@@ -68,13 +69,21 @@ def dagger_run(tmp_path_factory):
         max_length=256,
         history_shown=None,
         visited_rooms=True,
-        dagger=section("planner.local.dagger", rounds=1, episodes_per_round=2, epochs=1, validation_episodes=2).model_dump(),
+        dagger=section(
+            "planner.local.dagger", rounds=1, episodes_per_round=2, epochs=1, validation_episodes=2
+        ).model_dump(),
     )
     fmt = PromptFormat.from_params(params)
     with one_training_thread():
         meta = train_with_dagger(
-            demonstrations(EPISODES, fmt), demonstrations(EPISODES, fmt)[:4], EPISODES, EPISODES[:2], params,
-            lambda n: 8, 2, out,
+            demonstrations(EPISODES, fmt),
+            demonstrations(EPISODES, fmt)[:4],
+            EPISODES,
+            EPISODES[:2],
+            params,
+            lambda n: 8,
+            2,
+            out,
         )
     return out, meta
 

@@ -136,6 +136,8 @@ def test_expert_finishes_the_task_from_states_a_bad_policy_reaches(built):
     from pipeline.tasks.expert import expert_plan_from
     from tests.planners.bad_policy import RandomPlanner
 
+    from pipeline.tasks.expert import Unsolvable
+
     episodes_dir, _ = built
     env = VirtualHomeEnv()
     checked, two_held, one_held = 0, 0, 0
@@ -144,10 +146,30 @@ def test_expert_finishes_the_task_from_states_a_bad_policy_reaches(built):
         for v in visited_states(ep, RandomPlanner(k), 30, k)[::2]:
             env.restore(v.state)
             held = len(v.context.observation.holding)
-            plan = expert_plan_from(ep, env)
+            try:
+                plan = expert_plan_from(ep, env)
+            except Unsolvable:  # a real dead end (test below); every other state must be solved
+                continue
             assert env.state is v.state  # planning leaves the state as it found it
             for line in plan:
                 assert env.step(line).executed, (ep.episode_id, line)
             assert ep.goal.holds(env.state), ep.episode_id
             checked, two_held, one_held = checked + 1, two_held + (held == 2), one_held + (held == 1)
     assert checked >= 50 and two_held >= 10 and one_held >= 10, (checked, two_held, one_held)
+
+
+def test_a_needed_object_put_inside_a_counter_is_a_dead_end_not_an_expert_failure():
+    """The simulator lets a plate go INSIDE a closed kitchen counter that cannot be opened, and then refuses to
+    grab it: with no other plate the goal is out of reach, which the expert says as `Unsolvable`."""
+    from pipeline.tasks.expert import Unsolvable, expert_plan_from
+    from tests.fixtures import COUNTER, KITCHEN, kitchen_episode
+
+    ep = kitchen_episode(1, "trap")
+    env, _ = ep.make_env()
+    for line in (f"[WALK] <dining_room> ({KITCHEN})", "[WALK] <plate> (901)", "[GRAB] <plate> (901)"):
+        assert env.step(line).executed
+    assert expert_plan_from(ep, env)  # holding the plate: solvable
+    assert env.step(f"[PUTIN] <plate> (901) <kitchen_counter> ({COUNTER})").executed
+    assert not env.step("[GRAB] <plate> (901)").executed
+    with pytest.raises(Unsolvable, match="trapped"):
+        expert_plan_from(ep, env)
