@@ -187,7 +187,6 @@ def _train_local_planner(
         use_cpu=not torch.cuda.is_available(),
         dataloader_num_workers=0,
         disable_tqdm=False,
-        train_sampling_strategy="group_by_length",  # batches of similar length: less padding
     )
     trainer = Trainer(
         model=model,
