@@ -69,7 +69,10 @@ stages:
       - &reproducibility pipeline/reproducibility.py
       - pipeline/planners/flow.py
       - pipeline/planners/dagger.py
-      - &agents pipeline/agents
+      - pipeline/agents/base.py
+      - pipeline/agents/baselines.py
+      - pipeline/agents/ddcg.py
+      - pipeline/agents/rollout.py
       - data/episodes
     params:
       - planner.local
@@ -157,6 +160,12 @@ stages:
     metrics:
       - reports/critic_cf_train.json:
           cache: false
+      - reports/training/cf/metrics.json:  # dvclive: the last logged values
+          cache: false
+    plots:
+      - reports/training/cf/plots/metrics:  # dvclive: train/ and eval/<metric>.tsv per logged step
+          cache: false
+          x: step
 
   train_cq:
     cmd: python stages/train_critic.py quality
@@ -170,6 +179,31 @@ stages:
     metrics:
       - reports/critic_cq_train.json:
           cache: false
+      - reports/training/cq/metrics.json:  # dvclive: the last logged values
+          cache: false
+    plots:
+      - reports/training/cq/plots/metrics:  # dvclive: train/ and eval/<metric>.tsv per logged step
+          cache: false
+          x: step
+
+  train_cq_progress:  # ours: C_Q on the progress_score labels, with C_Q's params
+    cmd: python stages/train_critic.py quality_progress
+    deps: *critic_deps
+    params:
+      - critics.quality
+      - critics.preset
+      - critics.table1_backbone
+    outs:
+      - models/cq_progress
+    metrics:
+      - reports/critic_cq_progress_train.json:
+          cache: false
+      - reports/training/cq_progress/metrics.json:  # dvclive: the last logged values
+          cache: false
+    plots:
+      - reports/training/cq_progress/plots/metrics:  # dvclive: train/ and eval/<metric>.tsv per logged step
+          cache: false
+          x: step
 
   train_dgap:
     cmd: python stages/train_critic.py dgap
@@ -183,6 +217,12 @@ stages:
     metrics:
       - reports/critic_dgap_train.json:
           cache: false
+      - reports/training/dgap/metrics.json:  # dvclive: the last logged values
+          cache: false
+    plots:
+      - reports/training/dgap/plots/metrics:  # dvclive: train/ and eval/<metric>.tsv per logged step
+          cache: false
+          x: step
 
   evaluate_critics:
     cmd: python stages/evaluate_critics.py
@@ -223,12 +263,14 @@ stages:
       - *text
       - &planners pipeline/planners
       - *reproducibility
-      - *agents
+      - pipeline/agents
       - &evaluation pipeline/evaluation
       - &records pipeline/records.py
       - &metric_modules pipeline/critics/metric_modules.py
       - &critic_model pipeline/critics/model.py
       - &scorer pipeline/critics/scorer.py
+      - &oracle pipeline/critics/oracle.py
+      - &expert pipeline/tasks/expert.py
       - data/episodes
       - models/planner
       - models/cf
@@ -249,7 +291,7 @@ stages:
 
   evaluate:
     cmd: python stages/run_evaluation.py main
-    deps: &eval_deps
+    deps:
       - stages/run_evaluation.py
       - *config
       - *io
@@ -261,12 +303,14 @@ stages:
       - *text
       - *planners
       - *reproducibility
-      - *agents
+      - pipeline/agents
       - *evaluation
       - *records
       - *metric_modules
       - *critic_model
       - *scorer
+      - *oracle
+      - *expert
       - data/episodes
       - data/test_episodes
       - models/planner
@@ -285,7 +329,34 @@ stages:
 
   ablations:
     cmd: python stages/run_evaluation.py ablations
-    deps: *eval_deps
+    deps:  # the evaluate stage's, and the progress C_Q
+      - stages/run_evaluation.py
+      - *config
+      - *io
+      - *orchestration
+      - *provenance
+      - *env
+      - *episode
+      - *replay
+      - *text
+      - *planners
+      - *reproducibility
+      - pipeline/agents
+      - *evaluation
+      - *records
+      - *metric_modules
+      - *critic_model
+      - *scorer
+      - *oracle
+      - *expert
+      - data/episodes
+      - data/test_episodes
+      - models/planner
+      - models/cf
+      - models/cq
+      - models/cq_progress
+      - models/dgap
+      - reports/tuning.json
     params:
       - planner.backend
       - planner.num_candidates
@@ -346,3 +417,57 @@ stages:
           x: method
           y: sr
           template: bar_horizontal
+
+# Training curves of the critics (dvclive, see train_cf/train_cq/train_dgap), x = the Trainer's step:
+# `dvc plots show` / `dvc plots diff` draw the train and validation loss and the validation metrics per critic.
+plots:
+  - cf_loss:
+      title: C_F loss (train, validation)
+      x: step
+      y_label: loss
+      y:
+        reports/training/cf/plots/metrics/train/loss.tsv: loss
+        reports/training/cf/plots/metrics/eval/loss.tsv: loss
+  - cf_validation:
+      title: C_F validation metrics
+      x: step
+      y_label: value
+      y:
+        reports/training/cf/plots/metrics/eval/accuracy.tsv: accuracy
+        reports/training/cf/plots/metrics/eval/f1.tsv: f1
+        reports/training/cf/plots/metrics/eval/roc_auc.tsv: roc_auc
+  - cq_loss:
+      title: C_Q loss (train, validation)
+      x: step
+      y_label: loss
+      y:
+        reports/training/cq/plots/metrics/train/loss.tsv: loss
+        reports/training/cq/plots/metrics/eval/loss.tsv: loss
+  - cq_validation:
+      title: C_Q validation metrics
+      x: step
+      y_label: value
+      y:
+        reports/training/cq/plots/metrics/eval/mse.tsv: mse
+        reports/training/cq/plots/metrics/eval/spearman.tsv: spearman
+  - cq_progress_loss:
+      title: C_Q (progress labels) loss (train, validation)
+      x: step
+      y_label: loss
+      y:
+        reports/training/cq_progress/plots/metrics/train/loss.tsv: loss
+        reports/training/cq_progress/plots/metrics/eval/loss.tsv: loss
+  - dgap_loss:
+      title: DGAP loss (train, validation)
+      x: step
+      y_label: loss
+      y:
+        reports/training/dgap/plots/metrics/train/loss.tsv: loss
+        reports/training/dgap/plots/metrics/eval/loss.tsv: loss
+  - dgap_validation:
+      title: DGAP validation metrics
+      x: step
+      y_label: value
+      y:
+        reports/training/dgap/plots/metrics/eval/mse.tsv: mse
+        reports/training/dgap/plots/metrics/eval/spearman.tsv: spearman

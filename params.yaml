@@ -47,18 +47,18 @@ planner:
     n_layer: 3
     n_head: 4
     n_embd: 96
-    max_length: 384  # above the longest prompt (train, validation: 311 tokens), so the goal is never cut
-    epochs: 6.0
+    max_length: 512  # above the longest training prompt (490 tokens with the whole history), so the goal is not cut
+    epochs: 12.0
     batch_size: 16
     learning_rate: 0.002
     dropout: 0.0
     seed: 0
     max_train_examples: 6000
-    history_shown: 4  # empty: the whole history
-    visited_rooms: false
+    history_shown:  # empty: the whole history
+    visited_rooms: true
     dagger:
       rounds: 1
-      episodes_per_round: 100
+      episodes_per_round: 200
       epochs: 2.0
       validation_episodes: 40
       rollout_beams: 1
@@ -165,3 +165,5 @@ evaluation:
   - ddcg_no_cf
   - ddcg_no_cq
   - ddcg_no_sim
+  - ddcg_cq_progress  # ours: C_Q trained on progress labels (train_cq_progress)
+  - ddcg_oracle  # ours, an upper bound: the simulator as C_F, progress labels as C_Q

@@ -13,8 +13,9 @@ from pipeline.env.parser import ActionParseError, parse_action
 # v5: the planner's state text carries the critics' facts too: near = the simulator's reach, the
 # affordances (grabbable/openable/switchable) and "hands full"
 RENDERING_VERSION = "ddcg-text-v5"
-# What the critics read: the state text above plus the candidate's arguments, restated as the agent sees them now
-CRITIC_RENDERING_VERSION = RENDERING_VERSION + "+candidate-now-v4"
+# What the critics read: the state text above plus the candidate's arguments, restated as the agent sees them now;
+# v5: the state text no longer depends on the candidate, so one step's candidates share it (packed encoding)
+CRITIC_RENDERING_VERSION = RENDERING_VERSION + "+candidate-now-v5"
 HISTORY_SHOWN = 4  # recent executed actions kept in the text
 ACTION_SEP = " || action: "  # between the state and the candidate in a critic input
 NOW_SEP = " | now: "  # between the candidate and its arguments as seen now
@@ -155,14 +156,12 @@ def render_critic_input(
     goal_classes: set[str] | None = None,
     action: Action | None = None,
 ) -> str:
-    """Critic input: the state text, then the candidate (raw text if it did not parse) and, for an
-    action, its arguments as seen now (`candidate_now`)."""
+    """Critic input: the state text (the same for every candidate of a step), then the candidate (raw text if it
+    did not parse) and, for an action, its arguments as seen now (`candidate_now`). `action` is accepted for
+    the callers' convenience and not rendered into the state."""
     now = candidate_now(obs, action_text)
     return (
-        render_state(goal_text, obs, history, goal_classes, action)
-        + ACTION_SEP
-        + action_text
-        + (NOW_SEP + now if now else "")
+        render_state(goal_text, obs, history, goal_classes) + ACTION_SEP + action_text + (NOW_SEP + now if now else "")
     )
 
 

@@ -10,6 +10,7 @@ from pipeline.orchestration import run_stage  # first: it sets Prefect's environ
 from pipeline.evaluation.flow import ABLATIONS, TEST_SPLITS, evaluate_flow  # noqa: E402
 
 CRITICS = {"feasibility": "models/cf", "quality": "models/cq", "dgap": "models/dgap"}
+ABLATION_CRITICS = {**CRITICS, "quality_progress": "models/cq_progress"}  # ddcg_cq_progress's C_Q
 
 
 def body(p, which: str):
@@ -20,7 +21,7 @@ def body(p, which: str):
         list(TEST_SPLITS),
         "data/test_episodes",  # built by build_test_episodes from episodes.test_seed
         "models/planner",
-        CRITICS,
+        ABLATION_CRITICS if which == "ablations" else CRITICS,
         "reports/tuning.json",
         f"data/records/{which}",
     )

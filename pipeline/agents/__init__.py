@@ -1,8 +1,3 @@
-"""Agents: DDCG (Algorithm 1 / Eq. 3), its two ablations and the Table 2 baselines, all on the
-Planner interface; `rollout` is the one place where an agent and the environment meet."""
-
-from pipeline.agents.base import Agent, EpisodeRecord, ProposalRecord, StepRecord
-from pipeline.agents.registry import METHODS, make_agent
-from pipeline.agents.rollout import rollout
-
-__all__ = ["Agent", "EpisodeRecord", "METHODS", "ProposalRecord", "StepRecord", "make_agent", "rollout"]
+"""Agents: DDCG (Algorithm 1 / Eq. 3), its ablations and the Table 2 baselines, all on the Planner interface
+(`registry.make_agent` builds one by method name); `rollout` is the one place where an agent and the
+environment meet. Nothing is imported here, so a stage that runs one agent depends on that agent's modules only."""

@@ -12,6 +12,7 @@ from pipeline.agents.baselines import (
     TreePlannerAgent,
 )
 from pipeline.agents.ddcg import DDCGAgent
+from pipeline.agents.oracle import OracleDDCGAgent
 
 METHODS = (
     "lid",
@@ -24,6 +25,8 @@ METHODS = (
     "ddcg_no_cf",
     "ddcg_no_cq",
     "ddcg_no_sim",
+    "ddcg_cq_progress",  # ours: C_Q trained on progress labels (models/cq_progress)
+    "ddcg_oracle",  # ours, an upper bound: the simulator's verdict as C_F, the progress label as C_Q
 )
 # Open-loop program writers: the `local` policy writes their plan by rolling out its own next actions on the
 # first observation, which it cannot update (it has no world model and an open-loop method gets no new
@@ -45,7 +48,12 @@ DEFAULT_TAU = 7.0
 DEFAULT_BETA = 1.0
 DEFAULT_N_CANDIDATES = 4
 
-_CRITIC_ALIASES = {"feasibility": ("feasibility", "cf", "c_f"), "quality": ("quality", "cq", "c_q"), "dgap": ("dgap",)}
+_CRITIC_ALIASES = {
+    "feasibility": ("feasibility", "cf", "c_f"),
+    "quality": ("quality", "cq", "c_q"),
+    "quality_progress": ("quality_progress", "cq_progress"),
+    "dgap": ("dgap",),
+}
 
 
 def _critic(critics: dict, name: str, method: str, needed: bool = True):
@@ -75,7 +83,8 @@ def make_agent(
     """Build one agent.
 
     planner: a pipeline.planners.base.Planner. critics: {'feasibility': C_F, 'quality': C_Q,
-    'dgap': DGAP's regressor}, only those the method uses are required. params: the evaluation
+    'quality_progress': C_Q on progress labels, 'dgap': DGAP's regressor}, only those the method uses are
+    required (ddcg_oracle uses none: it builds its own). params: the evaluation
     section (pipeline.config.EvaluationParams) or the whole Params: max_retries, fallback,
     selection, sim_feedback, feasibility_threshold; planner_timeout_s where present; num_candidates from
     params.planner when the whole Params is given (else n_candidates, default 4).
@@ -123,6 +132,18 @@ def make_agent(
         return TreePlannerAgent(planner, n_candidates=n, timeout_s=timeout, **method_kwargs)
     if method == "mldt":
         return MLDTAgent(planner, timeout_s=timeout, **method_kwargs)
+    ddcg_kw = dict(tau=tau, beta=beta, feasibility_threshold=ev.feasibility_threshold, **guided, **method_kwargs)
+    if method == "ddcg_oracle":
+        return OracleDDCGAgent(planner, **ddcg_kw)
+    if method == "ddcg_cq_progress":
+        agent = DDCGAgent(
+            planner,
+            _critic(critics, "feasibility", method),
+            _critic(critics, "quality_progress", method),
+            **ddcg_kw,
+        )
+        agent.method = method
+        return agent
     use_cf, use_cq = method in ("ddcg", "ddcg_no_cq", "ddcg_no_sim"), method in ("ddcg", "ddcg_no_cf", "ddcg_no_sim")
     if method == "ddcg_no_sim":  # DDCG on the critics' feedback alone: the simulator's failures are not read
         guided["sim_feedback"] = False

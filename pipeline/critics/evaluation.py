@@ -2,9 +2,16 @@
 
 Per split (validation and each test split's synthesized rows):
   C_F   accuracy, F1 (feasible = positive), AUROC of P(feasible), on every row, and accuracy per perturbation
-  C_Q   MSE and Spearman on the feasible rows (the rows it is trained for); Spearman without the stop-signal
-        rows too (`spearman_actions`), and how often the expert row scores highest among the rows of its
-        state (`expert_top1`, `states_ranked`): the choice C_Q makes online
+  C_Q   on the feasible rows (the rows it is trained for), grouped into states by the text before ACTION_SEP
+        (one step's candidates share it since CRITIC_RENDERING_VERSION "+candidate-now-v5"):
+        `expert_top1`: share of states (one expert row and another row) where the expert row scores highest,
+          ties counting against it (`states_ranked` of them), the choice C_Q makes online; split by whether
+          the expert row is the stop signal (`expert_top1_by_expert`: "done", "action");
+        `spearman_within_state`: mean over states with >= 3 rows and non-constant labels of Spearman's rho
+          between labels and scores inside the state, a state with constant scores counting 0
+          (`states_spearman` of them);
+        `spearman`: global Spearman over all rows, `spearman_actions` without the stop-signal rows; `mse`;
+        `mean_by_kind`: per `kind` (expert, suboptimal, ...) the mean score, the mean label and n
   DGAP  the same on every row (its single score covers both)
 """
 
@@ -19,7 +26,7 @@ from pipeline.critics.metric_modules import feasibility_metrics, load_metric, re
 from pipeline.critics.model import check_frame
 from pipeline.critics.scorer import load_critic
 from pipeline.tasks.replay import DONE
-from pipeline.text import ACTION_SEP
+from pipeline.text import ACTION_SEP, NOW_SEP
 
 # Target from issue 5: C_F accuracy >= 0.97 on Novel Scenes and Novel Tasks, C_Q Spearman >= 0.8.
 TARGETS = {"cf_accuracy": 0.97, "cq_spearman": 0.8}
@@ -48,33 +55,87 @@ def evaluate_feasibility(critic, df: pd.DataFrame, threshold: float = 0.5) -> di
     return res
 
 
-def expert_top1(df: pd.DataFrame, scores: np.ndarray) -> tuple[float | None, int]:
-    """Share of states (rows with the same text before the candidate) with an expert row and another row
-    where the expert row scores highest (ties count against it), and how many such states there are."""
+def state_groups(df: pd.DataFrame) -> list[np.ndarray]:
+    """Row positions of each state (same text before ACTION_SEP), in first-seen order."""
     state = df["text"].str.partition(ACTION_SEP)[0].to_numpy()
+    return list(pd.Series(range(len(df))).groupby(state, sort=False).indices.values())
+
+
+def expert_top1(df: pd.DataFrame, scores: np.ndarray) -> tuple[float | None, int]:
+    """Share of states with one expert row and another row where the expert row scores highest (ties count
+    against it), and how many such states there are."""
+    hits, _ = _expert_hits(df, scores)
+    return (float(hits.mean()) if len(hits) else None), len(hits)
+
+
+def _expert_hits(df: pd.DataFrame, scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per ranked state (one expert row and another row): 1.0 if the expert row scores highest, and its position."""
     expert = (df["kind"] == "expert").to_numpy()
-    hits = ranked = 0
-    for idx in pd.Series(range(len(df))).groupby(state).indices.values():
+    hits, rows = [], []
+    for idx in state_groups(df):
         e = idx[expert[idx]]
         if len(e) == 1 and len(idx) > 1:
-            ranked += 1
-            others = idx[idx != e[0]]
-            hits += bool(scores[e[0]] > scores[others].max())
-    return (hits / ranked if ranked else None), ranked
+            hits.append(float(scores[e[0]] > scores[idx[idx != e[0]]].max()))
+            rows.append(int(e[0]))
+    return np.asarray(hits, dtype=float), np.asarray(rows, dtype=int)
+
+
+def _is_stop(df: pd.DataFrame) -> np.ndarray:
+    """Rows whose candidate is the stop signal."""
+    if "action" in df:
+        return (df["action"] == DONE).to_numpy()
+    return (df["text"].str.partition(ACTION_SEP)[2].str.partition(NOW_SEP)[0].str.strip() == DONE).to_numpy()
+
+
+def spearman_within_state(df: pd.DataFrame, scores: np.ndarray, min_rows: int = 3) -> tuple[float | None, int]:
+    """Mean Spearman's rho between `score` and `scores` inside each state with >= min_rows rows and
+    non-constant labels (a state with constant scores counts 0), and how many such states there are."""
+    from scipy.stats import spearmanr
+
+    labels = df["score"].to_numpy(np.float64)
+    rhos = []
+    for idx in state_groups(df):
+        if len(idx) < min_rows or np.ptp(labels[idx]) == 0:
+            continue
+        rhos.append(0.0 if np.ptp(scores[idx]) == 0 else float(spearmanr(labels[idx], scores[idx]).statistic))
+    return (float(np.mean(rhos)) if rhos else None), len(rhos)
+
+
+def mean_by_kind(df: pd.DataFrame, scores: np.ndarray) -> dict:
+    """Per `kind`: mean predicted score, mean label and rows."""
+    out = {}
+    for kind, idx in df.groupby(df["kind"].astype(str), sort=True).indices.items():
+        out[kind] = {
+            "pred": float(scores[idx].mean()),
+            "label": float(df["score"].to_numpy(np.float64)[idx].mean()),
+            "n": int(len(idx)),
+        }
+    return out
 
 
 def evaluate_regressor(critic, df: pd.DataFrame) -> dict:
     if len(df) == 0:
         return {"mse": None, "spearman": None, "n": 0}
+    df = df.reset_index(drop=True)
     scores = np.asarray(critic.score(df["text"].tolist()), dtype=np.float64)
+    if scores.shape != (len(df),):
+        raise ValueError(f"{critic!r}: {scores.shape} scores for {len(df)} rows")
     res = regression_metrics(df["score"].to_numpy(np.float64), scores)
-    actions = (df["action"] != DONE).to_numpy() if "action" in df else np.ones(len(df), bool)
+    actions = ~_is_stop(df)
     res["spearman_actions"] = (
         regression_metrics(df["score"].to_numpy(np.float64)[actions], scores[actions])["spearman"]
         if actions.sum() > 1
         else None
     )
-    res["expert_top1"], res["states_ranked"] = expert_top1(df.reset_index(drop=True), scores)
+    hits, expert_rows = _expert_hits(df, scores)
+    res["expert_top1"], res["states_ranked"] = (float(hits.mean()) if len(hits) else None), len(hits)
+    stop = ~actions[expert_rows]
+    res["expert_top1_by_expert"] = {
+        name: {"top1": float(hits[m].mean()) if m.any() else None, "states": int(m.sum())}
+        for name, m in (("done", stop), ("action", ~stop))
+    }
+    res["spearman_within_state"], res["states_spearman"] = spearman_within_state(df, scores)
+    res["mean_by_kind"] = mean_by_kind(df, scores)
     return res
 
 

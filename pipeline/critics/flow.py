@@ -10,6 +10,7 @@ from pipeline.config import CriticTrainParams, SynthesisParams
 from pipeline.io import atomic_path, write_json, write_parquet
 
 SPLITS = ("train", "validation", "in_distribution", "novel_scenes", "novel_tasks")
+TRAINING_CURVES_DIR = Path("reports/training")  # <dir>/<cf|cq|dgap>: dvclive files, plots of dvc.yaml
 
 
 @flow(name="synthesize-critic-data", log_prints=False, persist_result=False)
@@ -54,13 +55,23 @@ def synthesize_flow(
 
 
 @flow(name="train-critic", log_prints=False, persist_result=False)
-def train_critic_flow(kind: str, params: CriticTrainParams, data_dir: str, out_dir: str, report_path: str) -> dict:
+def train_critic_flow(
+    kind: str,
+    params: CriticTrainParams,
+    data_dir: str,
+    out_dir: str,
+    report_path: str,
+    curves_dir: str | None = None,
+) -> dict:
+    """One critic into `out_dir`, its dvclive training curves into `curves_dir` (default
+    reports/training/<out_dir's name>, the stage's plots), both written atomically."""
     from pipeline.critics.model import load_critic_data, train_critic
 
     train = load_critic_data(Path(data_dir) / "train.parquet")
     val = load_critic_data(Path(data_dir) / "validation.parquet")
-    with atomic_path(out_dir) as tmp:
-        meta = train_critic(kind, train, val, params, tmp)
+    curves_dir = curves_dir or str(TRAINING_CURVES_DIR / Path(out_dir).name)
+    with atomic_path(out_dir) as tmp, atomic_path(curves_dir) as curves_tmp:
+        meta = train_critic(kind, train, val, params, tmp, curves_dir=curves_tmp)
     write_json(meta, report_path)
     return meta
 

@@ -4,20 +4,22 @@
 - C_Q, `train_quality_critic`: one output, MSE, on the feasible rows only (expert 10, suboptimal 3-9).
 - DGAP's critic, `train_dgap_critic`: one output, MSE, on every row (0-10): feasibility and quality in one score.
 
-A row's text is rendered by `pipeline.text.render_critic_input`; it is encoded as the pair (state, action)
-so truncation only ever shortens the state and the candidate action is always seen, and each `name(123)`
-is fed as `name 123` (the parser reads both alike): a quarter fewer WordPiece tokens, so a quarter less
-compute per candidate. Underscores become spaces (`kitchen_counter` is 3 WordPieces, `kitchen counter` 2)
-and the state's parts are reordered so that the history comes before the long list of seen objects and
-the list of rooms last: truncation then cuts the rooms and the far end of that list, never the history.
-At 256 tokens v1 cut 15.8% of validation inputs, always at the history; v2 cuts 2.4% (measured).
-The encoding's version (`INPUT_FORMAT`) is stored with the checkpoint beside the rendering's.
+A row's text is rendered by `pipeline.text.render_critic_input` and split into state and candidate action;
+each `name(123)` is fed as `name 123` and underscores as spaces (fewer WordPieces), and the state's parts are
+reordered so that the history comes before the long list of seen objects and the list of rooms last, so
+truncation cuts those first (`_critic_order`).
+
+Packed encoding (`encode`): one sequence holds a state and the candidates that share it,
+[CLS] state [SEP] cand1 [SEP] cand2 [SEP] ...; a 4-D attention mask (`packed_attention_mask`) lets each
+candidate see the state and itself only (the state sees no candidate), and position ids restart after the
+state for each candidate, so a candidate's score does not depend on which candidates share its pack. The
+state is encoded once per pack instead of once per candidate. Training packs the rows of one state the same
+way; the loss is over all candidates of the batch. The encoding's version (`INPUT_FORMAT`) is stored with the
+checkpoint beside the rendering's.
 
 The output is read from the mean of the candidate action's token states (`CandidatePooledCritic`), not from
-[CLS]: the candidates of one state share ~170 state tokens and differ in ~5 action tokens, and on our data a
-[CLS] head stayed at the class prior for 376 steps (MiniLM never trained its [CLS]) while action pooling
-learned from step ~40 (measured). Regression targets are scaled to about [-1, 1] (`label_center`,
-`label_scale` in the meta) and scaled back when scoring.
+[CLS] (one [CLS] per pack, and a [CLS] head learned far slower here). Regression targets are scaled to about
+[-1, 1] (`label_center`, `label_scale` in the meta) and scaled back when scoring.
 
 A trained critic directory holds the encoder (`config.json`, `model.safetensors`), the output layer
 (`critic_head.safetensors`), the tokenizer and `critic_meta.json` (see `META_FILE`).
@@ -52,8 +54,14 @@ CRITIC_KINDS = ("feasibility", "quality", "dgap")
 META_FILE = "critic_meta.json"
 HEAD_FILE = "critic_head.safetensors"
 ARCHITECTURE = "candidate-mean-pool-v1"  # how the output is read from the encoder; stored with checkpoints
-INPUT_FORMAT = "state-action-pair/compact-ids-v2"  # how `encode` turns a text into tokens; stored with checkpoints
-# v2: underscores as spaces, history before the seen objects (`_critic_order`)
+INPUT_FORMAT = "packed-state-candidates-v1"  # how `encode` turns texts into tokens; stored with checkpoints
+# before: "state-action-pair/compact-ids-v2", one (state, candidate) BERT pair per text
+CANDIDATE_TOKENS = 32  # a candidate's tokens at most, its [SEP] included (synthesized ones: median 16, max 32)
+STATE_RESERVE = 16  # the state keeps max_length - 2 - this tokens, as a pair with a typical candidate did
+MAX_PACK_CANDIDATES = 16  # candidates per pack; more rows of one state go to further packs
+PACK_KEYS = ("input_ids", "token_type_ids", "position_ids", "segment_ids", "candidate_ids")
+# padding of each pack key: segment -1 attends to padding only, candidate 0 is pooled nowhere
+_PAD_VALUES = {"token_type_ids": 0, "position_ids": 0, "segment_ids": -1, "candidate_ids": 0}
 _ID_RE = re.compile(r"\((\d+)\)")  # "cup(1002)" -> "cup 1002": "(", ")" are a WordPiece token each
 REQUIRED_COLUMNS = ("text", "feasible", "score", "kind", "perturbation")
 # Regression targets: (score - center) / scale, so both regressors start near their target range.
@@ -99,51 +107,134 @@ def _critic_order(state: str) -> str:
     return " | ".join(by_label[k] for k in _STATE_ORDER)
 
 
-def encode(tokenizer, texts: list[str], max_length: int, return_tensors: str | None = None) -> dict:
-    """Tokenize critic inputs as (state, action) pairs; the longer part (the state) is what gets truncated.
+def state_tokens(max_length: int) -> int:
+    """How many state tokens a pack keeps (besides [CLS] and [SEP])."""
+    return max(max_length // 2, max_length - 2 - STATE_RESERVE)
 
-    Adds `candidate_mask`: 1 on the action's tokens (all text tokens when a text has no action part). With
-    return_tensors="pt" the batch is padded to its longest row."""
-    states, actions = zip(*(split_state_action(t) for t in texts)) if texts else ((), ())
-    enc = tokenizer(list(states), list(actions), truncation="longest_first", max_length=max_length)
-    masks = []
-    for i in range(len(enc["input_ids"])):
-        seq = enc.sequence_ids(i)
-        m = [int(s == 1) for s in seq]
-        masks.append(m if any(m) else [int(s is not None) for s in seq])
-    enc["candidate_mask"] = masks
-    if return_tensors is None:
-        return dict(enc)
-    return CriticCollator(tokenizer)([{k: enc[k][i] for k in enc} for i in range(len(texts))])
+
+def max_positions(max_length: int) -> int:
+    """One more than the largest position id `encode` gives at this max_length."""
+    return max(max_length, state_tokens(max_length) + 2 + CANDIDATE_TOKENS)
+
+
+def check_positions(config, max_length: int, where: str) -> None:
+    limit = getattr(config, "max_position_embeddings", None)
+    if limit is not None and max_positions(max_length) + _position_offset(config) > int(limit):
+        raise ValueError(
+            f"{where}: max_length {max_length} needs {max_positions(max_length)} positions, the encoder has {limit}"
+        )
+
+
+def encode(tokenizer, texts: list[str], max_length: int, max_candidates: int = MAX_PACK_CANDIDATES) -> list[dict]:
+    """Critic inputs as packed sequences, one state and up to `max_candidates` of its candidates each.
+
+    Texts with the same state (everything before `ACTION_SEP`) share a pack, in first-seen order; a pack is
+    also closed before it would pass `2 * max_length` tokens. Layout: [CLS] state [SEP] cand1 [SEP] cand2 [SEP]
+    ..., each candidate at the positions it would have right after the state alone, token type 0 for the
+    state and 1 for candidates. The state keeps its first `state_tokens(max_length)` tokens and a candidate
+    its first `CANDIDATE_TOKENS - 1`, whatever its pack, so positions stay below `max_positions(max_length)`.
+    A text without the separator is a pack alone whose state tokens (up to max_length - 2) are pooled. Each
+    pack is a dict of lists (`PACK_KEYS`) plus `rows`: the indices in `texts` of its candidates, in order."""
+    budget, state_budget = CANDIDATE_TOKENS, state_tokens(max_length)
+    parts = [split_state_action(t) for t in texts]
+    states = list(dict.fromkeys(s for s, _ in parts))
+    state_ids = dict(zip(states, _token_ids(tokenizer, states))) if states else {}
+    actions = [a for _, a in parts]
+    action_ids = _token_ids(tokenizer, actions) if texts else []
+    cls, sep = tokenizer.cls_token_id, tokenizer.sep_token_id
+    packs: list[dict] = []
+    open_pack: dict[str, dict] = {}
+    for i, (state, action) in enumerate(parts):
+        if not action:  # all state: pooled over the state's tokens
+            ids = state_ids[state][: max_length - 2]
+            n = len(ids) + 2
+            packs.append(
+                {
+                    "input_ids": [cls, *ids, sep],
+                    "token_type_ids": [0] * n,
+                    "position_ids": list(range(n)),
+                    "segment_ids": [0] * n,
+                    "candidate_ids": [0, *([1] * len(ids)), 0],
+                    "rows": [i],
+                }
+            )
+            continue
+        cand = [*action_ids[i][: budget - 1], sep]
+        pack = open_pack.get(state)
+        if pack is None or len(pack["rows"]) >= max_candidates or len(pack["input_ids"]) + len(cand) > 2 * max_length:
+            ids = state_ids[state][:state_budget]
+            n = len(ids) + 2
+            pack = {
+                "input_ids": [cls, *ids, sep],
+                "token_type_ids": [0] * n,
+                "position_ids": list(range(n)),
+                "segment_ids": [0] * n,
+                "candidate_ids": [0] * n,
+                "rows": [],
+                "state_len": n,
+            }
+            open_pack[state] = pack
+            packs.append(pack)
+        k, start = len(pack["rows"]) + 1, pack["state_len"]
+        pack["input_ids"] += cand
+        pack["token_type_ids"] += [1] * len(cand)
+        pack["position_ids"] += range(start, start + len(cand))
+        pack["segment_ids"] += [k] * len(cand)
+        pack["candidate_ids"] += [k] * (len(cand) - 1) + [0]
+        pack["rows"].append(i)
+    for pack in packs:
+        pack.pop("state_len", None)
+    return packs
+
+
+def _token_ids(tokenizer, texts: list[str]) -> list[list[int]]:
+    return tokenizer(list(texts), add_special_tokens=False)["input_ids"]
+
+
+def collate_packs(packs: list[dict], pad_token_id: int) -> dict:
+    """Right-pads packs (dicts with `PACK_KEYS`) into tensors; `labels` and `weights` (one list per pack, if
+    present) are concatenated in the order of the candidates, which is the order of the model's logits."""
+    width = max(len(p["input_ids"]) for p in packs)
+    batch = {}
+    for key in PACK_KEYS:
+        pad = pad_token_id if key == "input_ids" else _PAD_VALUES[key]
+        batch[key] = torch.tensor([list(p[key]) + [pad] * (width - len(p[key])) for p in packs], dtype=torch.long)
+    for key in ("labels", "weights"):
+        if packs and key in packs[0]:
+            batch[key] = torch.tensor([v for p in packs for v in p[key]], dtype=torch.float32)
+    return batch
 
 
 class CriticCollator:
-    """Pads a list of encoded rows (tokenizer.pad for the usual keys, zeros for candidate_mask)."""
+    """Trainer collator: `collate_packs` with the tokenizer's padding id."""
 
     def __init__(self, tokenizer):
-        self.tokenizer = tokenizer
+        self.pad_token_id = tokenizer.pad_token_id if tokenizer.pad_token_id is not None else 0
 
-    def __call__(self, rows: list[dict]) -> dict:
-        masks = [r["candidate_mask"] for r in rows]
-        labels = [r["labels"] for r in rows] if rows and "labels" in rows[0] else None
-        weights = [r["weights"] for r in rows] if rows and "weights" in rows[0] else None
-        keep = [{k: v for k, v in r.items() if k in ("input_ids", "attention_mask", "token_type_ids")} for r in rows]
-        batch = self.tokenizer.pad(keep, return_tensors="pt")
-        width = batch["input_ids"].shape[1]
-        left = getattr(self.tokenizer, "padding_side", "right") == "left"
-        batch["candidate_mask"] = torch.tensor(
-            [([0] * (width - len(m)) + list(m)) if left else (list(m) + [0] * (width - len(m))) for m in masks],
-            dtype=torch.long,
-        )
-        if labels is not None:
-            batch["labels"] = torch.tensor(labels, dtype=torch.float32)
-        if weights is not None:
-            batch["weights"] = torch.tensor(weights, dtype=torch.float32)
-        return batch
+    def __call__(self, packs: list[dict]) -> dict:
+        return collate_packs(packs, self.pad_token_id)
+
+
+def packed_attention_mask(segment_ids, dtype) -> "torch.Tensor":
+    """[batch, 1, L, L] additive mask from segment ids (0 state, k candidate k, -1 padding): 0.0 where token i
+    may attend to token j, the dtype's minimum elsewhere. State tokens see the state, a candidate sees the
+    state and itself, padding sees padding (no empty rows, so no NaN)."""
+    q, k = segment_ids.unsqueeze(2), segment_ids.unsqueeze(1)
+    allowed = (q == k) | ((k == 0) & (q > 0))
+    zero = torch.zeros((), dtype=dtype, device=segment_ids.device)
+    return torch.where(allowed, zero, torch.finfo(dtype).min).unsqueeze(1)
+
+
+_ABSOLUTE_FROM_PADDING = ("roberta", "xlm-roberta", "camembert")  # positions start at pad_token_id + 1
+
+
+def _position_offset(config) -> int:
+    return int(config.pad_token_id) + 1 if getattr(config, "model_type", "") in _ABSOLUTE_FROM_PADDING else 0
 
 
 class CandidatePooledCritic(torch.nn.Module):
-    """An encoder (BERT, RoBERTa, ...) and one linear output on the mean of the candidate's token states."""
+    """An encoder (BERT, RoBERTa, ...) over packed sequences and one linear output on the mean of each
+    candidate's token states; `logits` holds one value per candidate, pack by pack in candidate order."""
 
     def __init__(self, encoder, kind: str):
         super().__init__()
@@ -151,13 +242,31 @@ class CandidatePooledCritic(torch.nn.Module):
         self.kind = kind
         self.dropout = torch.nn.Dropout(float(getattr(encoder.config, "hidden_dropout_prob", 0.1)))
         self.head = torch.nn.Linear(encoder.config.hidden_size, 1)
+        self.position_offset = _position_offset(encoder.config)
+        self.use_token_types = int(getattr(encoder.config, "type_vocab_size", 2) or 0) > 1
+        # None: the loss is the (weighted) mean over the batch's candidates. A number r: the sum over them
+        # divided by r x the batch's packs, so every row weighs the same whichever batch it lands in (packs
+        # hold 1 to MAX_PACK_CANDIDATES rows); training sets r to its rows per pack.
+        self.rows_per_pack: float | None = None
 
-    def forward(self, input_ids, attention_mask, candidate_mask, token_type_ids=None, labels=None, weights=None):
-        extra = {} if token_type_ids is None else {"token_type_ids": token_type_ids}
-        states = self.encoder(input_ids=input_ids, attention_mask=attention_mask, **extra).last_hidden_state
-        m = candidate_mask.unsqueeze(-1).to(states.dtype)
-        pooled = (states * m).sum(1) / m.sum(1).clamp(min=1.0)
-        logits = self.head(self.dropout(pooled)).squeeze(-1)
+    def _dtype(self):
+        return next((p.dtype for p in self.encoder.parameters() if p.is_floating_point()), torch.float32)
+
+    def forward(
+        self, input_ids, segment_ids, candidate_ids, position_ids, token_type_ids=None, labels=None, weights=None
+    ):
+        extra = {"token_type_ids": token_type_ids} if token_type_ids is not None and self.use_token_types else {}
+        states = self.encoder(
+            input_ids=input_ids,
+            attention_mask=packed_attention_mask(segment_ids, self._dtype()),
+            position_ids=position_ids + self.position_offset,
+            **extra,
+        ).last_hidden_state
+        n = max(1, int(candidate_ids.max()))
+        onehot = (candidate_ids.unsqueeze(-1) == torch.arange(1, n + 1, device=candidate_ids.device)).to(states.dtype)
+        counts = onehot.sum(1)  # [batch, n]
+        pooled = torch.einsum("blk,blh->bkh", onehot, states) / counts.clamp(min=1.0).unsqueeze(-1)
+        logits = self.head(self.dropout(pooled[counts > 0])).squeeze(-1)
         if labels is None:
             return {"logits": logits}
         labels = labels.to(logits.dtype).view_as(logits)
@@ -165,7 +274,12 @@ class CandidatePooledCritic(torch.nn.Module):
             loss = torch.nn.functional.binary_cross_entropy_with_logits(logits, labels, reduction="none")
         else:
             loss = torch.nn.functional.mse_loss(logits, labels, reduction="none")
-        loss = loss.mean() if weights is None else (loss * weights.to(loss.dtype).view_as(loss)).sum() / weights.sum()
+        if weights is not None:
+            loss = loss * weights.to(loss.dtype).view_as(loss)
+        if self.rows_per_pack is not None:
+            loss = loss.sum() / (self.rows_per_pack * input_ids.shape[0])
+        else:
+            loss = loss.mean() if weights is None else loss.sum() / weights.sum()
         return {"loss": loss, "logits": logits}
 
     def save(self, out_dir: Path) -> None:
@@ -201,15 +315,20 @@ def critic_rows(df: pd.DataFrame, kind: str) -> pd.DataFrame:
 
 
 def sample_rows(df: pd.DataFrame, max_rows: int | None, seed: int) -> pd.DataFrame:
-    """At most `max_rows` rows, stratified by (kind, perturbation) so rare perturbations keep their share."""
+    """At most `max_rows` rows, taken as whole states (all rows with the same text before ACTION_SEP) in a
+    seeded random order, so that a state's rows stay together in one pack; each kind keeps about its share."""
     if max_rows is None or len(df) <= max_rows:
         return df.reset_index(drop=True)
-    frac = max_rows / len(df)
-    strata = df["kind"].astype(str) + "/" + df["perturbation"].astype(str)
-    out = df.groupby(strata, group_keys=False, sort=True).sample(frac=frac, random_state=seed)
-    if len(out) > max_rows:
-        out = out.sample(n=max_rows, random_state=seed)
-    return out.sort_index().reset_index(drop=True)
+    state = df["text"].str.partition(ACTION_SEP)[0]
+    groups = list(df.groupby(state, sort=True).indices.values())
+    order = np.random.default_rng(seed).permutation(len(groups))
+    keep, total = [], 0
+    for g in order:
+        if total + len(groups[g]) > max_rows:
+            continue
+        keep.extend(groups[g])
+        total += len(groups[g])
+    return df.iloc[sorted(keep)].reset_index(drop=True)
 
 
 def labels_for(df: pd.DataFrame, kind: str) -> np.ndarray:
@@ -245,19 +364,24 @@ def row_weights(df: pd.DataFrame, kind: str, balance: str) -> np.ndarray | None:
 
 
 def _dataset(df: pd.DataFrame, kind: str, tokenizer, max_length: int, weights: np.ndarray | None = None):
+    """One example per pack (`encode`): the rows of one state together, with their labels (and weights)."""
     from datasets import Dataset
 
-    cols = {"text": df["text"].tolist(), "labels": labels_for(df, kind)}
-    if weights is not None:
-        cols["weights"] = weights
-    ds = Dataset.from_pandas(pd.DataFrame(cols), preserve_index=False)
+    labels = labels_for(df, kind)
+    examples = []
+    for pack in encode(tokenizer, df["text"].tolist(), max_length):
+        ex = {k: pack[k] for k in PACK_KEYS}
+        ex["labels"] = [float(labels[i]) for i in pack["rows"]]
+        if weights is not None:
+            ex["weights"] = [float(weights[i]) for i in pack["rows"]]
+        ex["length"] = len(pack["input_ids"])
+        examples.append(ex)
+    return Dataset.from_list(examples)
 
-    def tok(batch):
-        enc = encode(tokenizer, batch["text"], max_length)
-        enc["length"] = [len(ids) for ids in enc["input_ids"]]
-        return enc
 
-    return ds.map(tok, batched=True, remove_columns=["text"])
+def _packs_per_batch(rows_per_batch: int, n_rows: int, n_packs: int) -> int:
+    """Packs per batch so that a batch holds about `rows_per_batch` rows on average."""
+    return max(1, round(rows_per_batch * n_packs / max(1, n_rows)))
 
 
 def _compute_metrics(kind: str):
@@ -304,16 +428,73 @@ def load_backbone(params: CriticTrainParams, kind: str):
 
 
 def train_critic(
-    kind: str, train_df: pd.DataFrame, val_df: pd.DataFrame, params: CriticTrainParams, out_dir: str | Path
+    kind: str,
+    train_df: pd.DataFrame,
+    val_df: pd.DataFrame,
+    params: CriticTrainParams,
+    out_dir: str | Path,
+    curves_dir: str | Path | None = None,
 ) -> dict:
     """Fine-tune one critic; validation loss picks the checkpoint. Writes out_dir atomically; returns the meta.
-    The same inputs and packages give the same weights on any machine with the same CPU kernels."""
+    The same inputs and packages give the same weights on any machine with the same CPU kernels. With
+    `curves_dir`, the training curves go there too (`training_curves_callback`)."""
     with reproducible_torch():
-        return _train_critic(kind, train_df, val_df, params, out_dir)
+        return _train_critic(kind, train_df, val_df, params, out_dir, curves_dir)
+
+
+def _curve_name(key: str) -> str | None:
+    """dvclive's name for a Trainer log key (loss -> train/loss, eval_f1 -> eval/f1); None for timings, counts,
+    the epoch and the end-of-training summary (train_loss, train_runtime, ...)."""
+    if key.startswith("eval_"):
+        name = key.removeprefix("eval_")
+        return None if name in ("runtime", "samples_per_second", "steps_per_second", "n") else f"eval/{name}"
+    return f"train/{key}" if key in ("loss", "grad_norm", "learning_rate") else None
+
+
+def training_curves_callback(curves_dir: str | Path):
+    """transformers' DVCLiveCallback writing `curves_dir`/metrics.json (the last values) and
+    `curves_dir`/plots/metrics/{train,eval}/<name>.tsv (columns step, name), one row per Trainer log at its
+    global step. It only writes these files: no DVC repo is opened, so no experiment, `git add`, dvc.yaml,
+    Studio post or signal file under .dvc/tmp (what dvclive.Live may do besides, inside a DVC repo)."""
+    from dvclive import Live
+    from transformers.integrations import DVCLiveCallback
+
+    class FilesOnlyLive(Live):
+        def _init_dvc(self):
+            self._dvc_file = os.path.join(self.dir, "dvc.yaml")  # never written (dvcyaml=False)
+
+        def _init_studio(self):
+            self._studio_events_to_skip = {"start", "data", "done"}
+
+        def post_data_to_studio(self):
+            pass
+
+        def end(self):
+            self.sync()
+
+    class CurvesCallback(DVCLiveCallback):
+        def setup(self, args, state, model):
+            self._initialized = True  # no params.yaml: the critic's meta holds the params
+
+        def on_log(self, args, state, control, model=None, logs=None, **kwargs):
+            self.live.step = state.global_step
+            for key, value in (logs or {}).items():
+                name = _curve_name(key)
+                if name is not None and isinstance(value, (int, float)) and math.isfinite(value):
+                    self.live.log_metric(name, float(value))
+            self.live.sync()  # metrics.json; Live.next_step would also write a signal file under .dvc/tmp
+
+    live = FilesOnlyLive(str(curves_dir), save_dvc_exp=False, dvcyaml=False, report=None, monitor_system=False)
+    return CurvesCallback(live=live, log_model=False)
 
 
 def _train_critic(
-    kind: str, train_df: pd.DataFrame, val_df: pd.DataFrame, params: CriticTrainParams, out_dir: str | Path
+    kind: str,
+    train_df: pd.DataFrame,
+    val_df: pd.DataFrame,
+    params: CriticTrainParams,
+    out_dir: str | Path,
+    curves_dir: str | Path | None = None,
 ) -> dict:
     from transformers import Trainer, TrainingArguments, set_seed
 
@@ -328,13 +509,17 @@ def _train_critic(
 
     set_seed(params.seed)
     tokenizer, model = load_backbone(params, kind)
+    check_positions(model.encoder.config, params.max_length, f"{kind} critic backbone {params.backbone!r}")
     # validation is weighted alike, so the kept checkpoint is the best on the balanced loss
     train_ds = _dataset(train, kind, tokenizer, params.max_length, row_weights(train, kind, params.class_balance))
     val_ds = _dataset(val, kind, tokenizer, params.max_length, row_weights(val, kind, params.class_balance))
 
     out_dir = Path(out_dir)
     with atomic_path(out_dir) as tmp:
-        steps_per_epoch = math.ceil(len(train_ds) / params.batch_size)
+        # a batch is packs; params.batch_size counts rows, as before packing
+        train_batch = _packs_per_batch(params.batch_size, len(train), len(train_ds))
+        eval_batch = _packs_per_batch(max(64, params.batch_size), len(val), len(val_ds))
+        steps_per_epoch = math.ceil(len(train_ds) / train_batch)
         total_steps = max(1, math.ceil(steps_per_epoch * params.epochs))
         eval_steps = max(1, min(total_steps, math.ceil(steps_per_epoch / params.evals_per_epoch)))
         args = TrainingArguments(
@@ -343,8 +528,8 @@ def _train_critic(
             weight_decay=params.weight_decay,
             warmup_steps=params.warmup_ratio,  # transformers 5: a value below 1 is a fraction of the steps
             optim="adamw_torch",
-            per_device_train_batch_size=params.batch_size,
-            per_device_eval_batch_size=max(64, params.batch_size),
+            per_device_train_batch_size=train_batch,
+            per_device_eval_batch_size=eval_batch,
             num_train_epochs=params.epochs,
             seed=params.seed,
             data_seed=params.seed,
@@ -365,6 +550,7 @@ def _train_critic(
             dataloader_pin_memory=torch.cuda.is_available(),
             label_names=["labels"],
         )
+        model.rows_per_pack = len(train) / len(train_ds)  # row weights have mean 1, so this is unbiased
         trainer = Trainer(
             model=model,
             args=args,
@@ -372,10 +558,12 @@ def _train_critic(
             eval_dataset=val_ds,
             data_collator=CriticCollator(tokenizer),
             compute_metrics=_compute_metrics(kind),
+            callbacks=[training_curves_callback(curves_dir)] if curves_dir is not None else None,
         )
         t0 = time.time()
         trainer.train()
         train_seconds = time.time() - t0
+        model.rows_per_pack = None
         val_metrics = _best_eval(trainer)
         tmp.mkdir(parents=True, exist_ok=True)
         model.save(tmp)
@@ -398,9 +586,13 @@ def _train_critic(
             "train_rows": len(train),
             "val_rows": len(val),
             "train_rows_by_kind": {str(k): int(v) for k, v in train["kind"].value_counts().sort_index().items()},
-            "mean_tokens": n_tokens / max(1, len(train_ds)),
+            "mean_tokens": n_tokens / max(1, len(train)),  # per row: a pack's tokens shared by its rows
+            "train_packs": len(train_ds),
+            "rows_per_pack": round(len(train) / max(1, len(train_ds)), 3),
+            "loss_normalization": "sum over the batch's rows / (rows_per_pack x packs in the batch)",
+            "packs_per_batch": train_batch,
             "train_seconds": round(train_seconds, 1),
-            "train_examples_per_s": round(len(train_ds) * params.epochs / max(train_seconds, 1e-9), 2),
+            "train_examples_per_s": round(len(train) * params.epochs / max(train_seconds, 1e-9), 2),
             "best_checkpoint_step": _best_step(trainer),
             "total_steps": total_steps,
             "val_metrics": val_metrics,
@@ -431,24 +623,36 @@ def _best_step(trainer) -> int | None:
 
 
 def train_feasibility_critic(
-    train_df: pd.DataFrame, val_df: pd.DataFrame, params: CriticTrainParams, out_dir: str | Path
+    train_df: pd.DataFrame,
+    val_df: pd.DataFrame,
+    params: CriticTrainParams,
+    out_dir: str | Path,
+    curves_dir: str | Path | None = None,
 ) -> dict:
     """C_F: P(feasible) from one logit trained with BCE on every row (expert, suboptimal, hard negative)."""
-    return train_critic("feasibility", train_df, val_df, params, out_dir)
+    return train_critic("feasibility", train_df, val_df, params, out_dir, curves_dir)
 
 
 def train_quality_critic(
-    train_df: pd.DataFrame, val_df: pd.DataFrame, params: CriticTrainParams, out_dir: str | Path
+    train_df: pd.DataFrame,
+    val_df: pd.DataFrame,
+    params: CriticTrainParams,
+    out_dir: str | Path,
+    curves_dir: str | Path | None = None,
 ) -> dict:
     """C_Q: a 3-10 quality score regressed with MSE on the feasible rows only."""
-    return train_critic("quality", train_df, val_df, params, out_dir)
+    return train_critic("quality", train_df, val_df, params, out_dir, curves_dir)
 
 
 def train_dgap_critic(
-    train_df: pd.DataFrame, val_df: pd.DataFrame, params: CriticTrainParams, out_dir: str | Path
+    train_df: pd.DataFrame,
+    val_df: pd.DataFrame,
+    params: CriticTrainParams,
+    out_dir: str | Path,
+    curves_dir: str | Path | None = None,
 ) -> dict:
     """DGAP's single critic: one 0-10 score regressed with MSE on every row (feasibility and quality confounded)."""
-    return train_critic("dgap", train_df, val_df, params, out_dir)
+    return train_critic("dgap", train_df, val_df, params, out_dir, curves_dir)
 
 
 def load_critic_data(path: str | Path, what: str = "critic data") -> pd.DataFrame:

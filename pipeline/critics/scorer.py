@@ -1,9 +1,10 @@
-"""Loading a trained critic for online planning: batched scoring, a cache keyed by input text, optional
-dynamic int8 quantisation, and clear errors for missing, corrupt or mismatched checkpoints.
+"""Loading a trained critic for online planning: packed, batched scoring, a cache keyed by input text,
+optional dynamic int8 quantisation, and clear errors for missing, corrupt or mismatched checkpoints.
 
     cf = load_critic("models/cf")     # -> FeasibilityScorer (p_feasible), a FeasibilityCritic
     cq = load_critic("models/cq")     # -> QualityScorer (score), a QualityCritic; also DGAP (models/dgap)
-    cf.p_feasible(texts); cq.score(texts)   # one forward pass per `batch_size` uncached texts
+    cf.p_feasible(texts); cq.score(texts)   # uncached texts sharing a state are packed (model.encode);
+                                            # one forward pass per `batch_size` candidates
 """
 
 from __future__ import annotations
@@ -19,13 +20,17 @@ from pipeline.critics.model import (
     CRITIC_KINDS,
     HEAD_FILE,
     INPUT_FORMAT,
+    MAX_PACK_CANDIDATES,
     META_FILE,  # also sets
     CandidatePooledCritic,
+    check_positions,
+    collate_packs,
     encode,
 )  # OMP_WAIT_POLICY=PASSIVE
 from pipeline.text import CRITIC_RENDERING_VERSION, RenderingMismatch, check_rendering
 
 WEIGHT_FILES = ("model.safetensors", "pytorch_model.bin")
+TRAIN_STAGES = {"feasibility": "train_cf", "quality": "train_cq", "dgap": "train_dgap"}  # dvc.yaml
 
 
 class CriticLoadError(ValueError):
@@ -55,7 +60,7 @@ def read_meta(path: str | Path) -> dict:
     if meta.get("input_format") != INPUT_FORMAT:
         raise RenderingMismatch(
             f"critic {d} was trained on input format {meta.get('input_format')!r}, "
-            f"this code encodes {INPUT_FORMAT!r} (retrain it)"
+            f"this code encodes {INPUT_FORMAT!r}: retrain it (`dvc repro {TRAIN_STAGES[meta['kind']]}`)"
         )
     return meta
 
@@ -67,7 +72,7 @@ def _weights_file(d: Path) -> Path:
     raise FileNotFoundError(f"{d / WEIGHT_FILES[0]}: critic weights file not found")
 
 
-def _load_model(d: Path, kind: str):
+def _load_model(d: Path, kind: str, max_length: int):
     from safetensors.torch import load_file
     from transformers import AutoModel, AutoTokenizer
     from transformers.utils import logging as hf_logging
@@ -95,6 +100,10 @@ def _load_model(d: Path, kind: str):
     finally:
         hf_logging.set_verbosity(verbosity)
     model = CandidatePooledCritic(encoder, kind)
+    try:
+        check_positions(encoder.config, max_length, f"critic {d}")
+    except ValueError as e:
+        raise CriticLoadError(str(e)) from None
     try:
         model.head.load_state_dict(load_file(str(head_path)))
     except Exception as e:
@@ -148,7 +157,8 @@ class _Critic:
         self.batch_size = max(1, int(batch_size))
         self.cache_size = max(0, int(cache_size))
         self.quantized = bool(quantize)
-        self.tokenizer, model = _load_model(self.path, self.kind)
+        self.tokenizer, model = _load_model(self.path, self.kind, self.max_length)
+        self.pad_token_id = self.tokenizer.pad_token_id if self.tokenizer.pad_token_id is not None else 0
         model.eval()
         if quantize:
             model = quantize_dynamic_int8(model)
@@ -161,14 +171,20 @@ class _Critic:
         import torch
 
         out = np.empty(len(texts), dtype=np.float64)
-        # Sorting by length keeps each batch's padding small.
-        order = sorted(range(len(texts)), key=lambda i: len(texts[i]))
+        packs = encode(self.tokenizer, texts, self.max_length, min(MAX_PACK_CANDIDATES, self.batch_size))
+        packs.sort(key=lambda p: len(p["input_ids"]))  # similar lengths per batch: little padding
+        batches: list[list[dict]] = []
+        n = 0
+        for p in packs:
+            if not batches or n + len(p["rows"]) > self.batch_size:
+                batches.append([])
+                n = 0
+            batches[-1].append(p)
+            n += len(p["rows"])
         with torch.inference_mode():
-            for start in range(0, len(order), self.batch_size):
-                idx = order[start : start + self.batch_size]
-                enc = encode(self.tokenizer, [texts[i] for i in idx], self.max_length, return_tensors="pt")
-                logits = self.model(**enc)["logits"].reshape(-1).double().numpy()
-                out[idx] = self._transform(logits)
+            for batch in batches:
+                logits = self.model(**collate_packs(batch, self.pad_token_id))["logits"].reshape(-1).double().numpy()
+                out[[i for p in batch for i in p["rows"]]] = self._transform(logits)
         return out
 
     def _transform(self, raw: np.ndarray) -> np.ndarray:

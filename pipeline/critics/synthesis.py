@@ -7,6 +7,10 @@
   each confirmed feasible, scored by the sentence similarity of the action to the expert's;
   stopping after a wrong put and taking back what was just put get the band's floor, 3.
 The paper assumes beam candidates are feasible; we check and count the ones that are not.
+
+Every row also carries `progress_score` (ours): the same 10 and below-3 labels, and for suboptimal rows
+`pipeline.critics.oracle.progress_label`, from the steps the candidate costs on the way to the goal against the
+expert's action. `score` (the paper's labels) trains C_Q; `progress_score` trains `train_cq_progress`.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from __future__ import annotations
 import random
 from collections import Counter
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -22,12 +27,15 @@ from tqdm import tqdm
 from pipeline.env.actions import PUT_VERBS, Action
 from pipeline.env.environment import VirtualHomeEnv
 from pipeline.env.observation import Observation
+from pipeline.critics.oracle import expert_action_or_none, progress_label, steps_to_goal
 from pipeline.tasks.episode import Episode
 from pipeline.tasks.replay import DONE, expert_steps
 from pipeline.env.parser import ActionParseError, parse_action
+from pipeline.io import read_parquet, write_parquet
 from pipeline.text import render_critic_input, short_action
 
-COLUMNS = ["text", "feasible", "score", "kind", "perturbation", "episode_id", "split", "action"]
+COLUMNS = ["text", "feasible", "score", "progress_score", "kind", "perturbation", "episode_id", "split", "action"]
+LABEL_COLUMNS = ("score", "progress_score")  # a C_Q trains on one: the paper's similarity labels, or progress
 
 
 def natural(action: Action | None) -> str:
@@ -394,7 +402,10 @@ def synthesize(
     suboptimal row scored like any other, by its similarity to the expert action; where the expert puts an
     object, the state after a put onto another destination gets a `done` row at the band's floor
     (`wrong_put_branch`). It is always feasible: stopping breaks no rule of the simulator. Right after a put,
-    taking the object back (`undo_candidates`) is a suboptimal row at the band's floor too."""
+    taking the object back (`undo_candidates`) is a suboptimal row at the band's floor too.
+
+    `progress_score` is each suboptimal row's `progress_label` against the expert's action at the state it is judged
+    in (in a branch: the expert's next action there); expert and hard negative rows keep their `score`."""
     from pipeline.planners.base import PlannerContext
 
     rng = random.Random(f"{seed}-{split}")
@@ -424,13 +435,23 @@ def synthesize(
             obs, hist, expert = step.observation, step.history, step.action
 
             def row(
-                text_action: str, feasible: int, score: float, kind: str, pert: str, obs_=obs, action=None, done=()
+                text_action: str,
+                feasible: int,
+                score: float,
+                kind: str,
+                pert: str,
+                obs_=obs,
+                action=None,
+                done=(),
+                progress_score: float | None = None,
             ):
+                """progress_score: None where it is the paper's label too (expert and hard negative rows)."""
                 rows.append(
                     {
                         "text": render_critic_input(ep.goal_text, obs_, [*hist, *done], text_action, classes, action),
                         "feasible": feasible,
                         "score": float(score),
+                        "progress_score": float(score if progress_score is None else progress_score),
                         "kind": kind,
                         "perturbation": pert,
                         "episode_id": ep.episode_id,
@@ -440,13 +461,38 @@ def synthesize(
                 )
                 stats.rows_by_kind[kind] += 1
 
+            expert_steps_at: dict = {}  # steps_to_goal of the expert's action, by the `done` actions that lead there
+
+            def progress_of(candidate: Action | None, done=()) -> float:
+                """progress_label of a feasible candidate at the state after `done` (executed from this one)."""
+                snap = env.state
+                try:
+                    for line in done:
+                        env.step(line)
+                    exp = expert if not done else expert_action_or_none(ep, env)
+                    if done not in expert_steps_at:
+                        expert_steps_at[done] = steps_to_goal(ep, env, exp)
+                    return progress_label(ep, env, candidate, exp, expert_steps_at[done])
+                finally:
+                    env.restore(snap)
+
             pool: list[
                 tuple[str, Action]
             ] = []  # suboptimal candidates: beam candidates first, then other feasible actions
             rest = [parse_action(line) for line in ep.expert_plan[step.t :]]
             undo = [u for u in undo_candidates(env, obs, hist, rest) if u[1] != expert]
             for pert, a, judged_obs, done in undo:
-                row(short_action(a), 1, UNDO_SCORE, "suboptimal", pert, obs_=judged_obs, action=a, done=done)
+                row(
+                    short_action(a),
+                    1,
+                    UNDO_SCORE,
+                    "suboptimal",
+                    pert,
+                    obs_=judged_obs,
+                    action=a,
+                    done=done,
+                    progress_score=progress_of(a, done),
+                )
             undone = {a for _, a, _, _ in undo}  # not scored again by similarity below
             if final:  # the goal holds: stopping is the expert action, anything else is worth less
                 row(DONE, 1, 10.0, "expert", "done")
@@ -456,9 +502,17 @@ def synthesize(
                 drawn = rng.random() < premature_done_rate
                 if drawn or (hist and hist[-1].split(" ", 1)[0] in PUT_VERBS):
                     sim = similarity(natural(expert), [natural(None)])[0]
-                    row(DONE, 1, similarity_score(float(sim)), "suboptimal", "premature_done")
+                    row(
+                        DONE,
+                        1,
+                        similarity_score(float(sim)),
+                        "suboptimal",
+                        "premature_done",
+                        progress_score=progress_of(None),
+                    )
                 wrong = wrong_put_branch(env, obs, expert, ep.goal, rng)
                 if wrong is not None:  # stopping after a put on the wrong destination fails the episode
+                    wrong_progress = progress_of(None, wrong.done)
                     snap = env.state
                     env.restore(wrong.state)
                     row(
@@ -469,6 +523,7 @@ def synthesize(
                         "done_after_wrong_put",
                         obs_=env.observe(),
                         done=wrong.done,
+                        progress_score=wrong_progress,
                     )
                     env.restore(snap)
                 for kind, text, judged_obs, done in hard_negatives(env, obs, expert, rng, negatives_per_state, stats):
@@ -509,6 +564,32 @@ def synthesize(
             if pool:  # scored by similarity to the expert action (at the end: to stopping)
                 sims = similarity(natural(expert), [natural(a) for _, a in pool])
                 for (src, a), sim in zip(pool, sims):
-                    row(short_action(a), 1, similarity_score(float(sim)), "suboptimal", src, action=a)
+                    row(
+                        short_action(a),
+                        1,
+                        similarity_score(float(sim)),
+                        "suboptimal",
+                        src,
+                        action=a,
+                        progress_score=progress_of(a),
+                    )
     bar.close()
     return pd.DataFrame(rows, columns=COLUMNS), stats
+
+
+def copy_with_label(src_dir: str | Path, column: str, dst_dir: str | Path, splits=("train", "validation")) -> Path:
+    """The critic data of `splits` from `src_dir` into `dst_dir`, with `column` (one of LABEL_COLUMNS) as `score`,
+    the column the critics' training reads: how `train_cq_progress` trains C_Q on `progress_score`."""
+    if column not in LABEL_COLUMNS:
+        raise ValueError(f"label column must be one of {LABEL_COLUMNS}, got {column!r}")
+    dst = Path(dst_dir)
+    dst.mkdir(parents=True, exist_ok=True)
+    for split in splits:
+        src = Path(src_dir) / f"{split}.parquet"
+        df = read_parquet(src, f"{split} critic data")
+        if column not in df.columns:
+            raise ValueError(
+                f"{src}: no {column!r} column (written by an older synthesis: rerun `dvc repro synthesize`)"
+            )
+        write_parquet(df.assign(score=df[column]), dst / f"{split}.parquet")
+    return dst

@@ -15,7 +15,8 @@ from pipeline.io import read_parquet, write_json
 from pipeline.records import read_records, summarize, write_not_run
 
 TEST_SPLITS = ("in_distribution", "novel_scenes", "novel_tasks")
-ABLATIONS = ("ddcg_no_cf", "ddcg_no_cq", "ddcg_no_sim")
+# ddcg_cq_progress and ddcg_oracle (ours) run with DDCG's tuned tau, beta and C_F threshold
+ABLATIONS = ("ddcg_no_cf", "ddcg_no_cq", "ddcg_no_sim", "ddcg_cq_progress", "ddcg_oracle")
 
 
 def spread(rows: list, limit: int | None) -> list:

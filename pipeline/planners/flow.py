@@ -30,8 +30,6 @@ def train_planner_flow(
     # the last validation episodes score each round; `tune` uses the first evaluation.validation_episodes
     scoring = val_eps[-params.dagger.validation_episodes :]
     with atomic_path(out_dir) as tmp:
-        meta = train_with_dagger(
-            train, val, train_eps, scoring, params, evaluation.step_limit, num_candidates, tmp
-        )
+        meta = train_with_dagger(train, val, train_eps, scoring, params, evaluation.step_limit, num_candidates, tmp)
     write_json(meta, report_path)
     return meta

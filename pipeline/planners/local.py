@@ -475,8 +475,9 @@ class LocalPlanner:
         return plan
 
 
-def demonstrations(episodes, fmt: PromptFormat = PromptFormat(), max_examples: int | None = None) -> list[TrainExample]:
-    """(prompt, next expert action) for every step of every expert plan, plus `done` at the end."""
+def demonstrations(episodes, fmt: PromptFormat, max_examples: int | None = None) -> list[TrainExample]:
+    """(prompt, next expert action) for every step of every expert plan, plus `done` at the end, rendered in
+    `fmt`: the `PromptFormat.from_params` of the params the planner trains with (they go into its meta)."""
     from pipeline.tasks.replay import expert_steps
 
     out = [

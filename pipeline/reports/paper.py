@@ -34,5 +34,7 @@ NAMES = {
     "ddcg_no_cf": "w/o C_F",
     "ddcg_no_cq": "w/o C_Q",
     "ddcg_no_sim": "w/o simulator feedback (ours, not in the paper)",
+    "ddcg_cq_progress": "DDCG, C_Q on progress labels (ours)",
+    "ddcg_oracle": "DDCG, oracle critics (ours, an upper bound)",
 }
 PAPER_NAMES = {"lid": "LID-ADG", "dgap": "DGAP-GPT4", "ddcg": "DDCG-GPT4"}

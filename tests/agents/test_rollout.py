@@ -6,7 +6,9 @@ from dataclasses import asdict
 import pytest
 from agent_fakes import EXPERT, FlakyPlanner, ScriptedPlanner, TableQuality, TruthFeasibility, make_episode, ev_params
 
-from pipeline.agents import EpisodeRecord, make_agent, rollout
+from pipeline.agents.base import EpisodeRecord
+from pipeline.agents.registry import make_agent
+from pipeline.agents.rollout import rollout
 from pipeline.agents.baselines import LIDAgent
 from pipeline.agents.ddcg import DDCGAgent
 from pipeline.env import VirtualHomeEnv

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 from agent_fakes import EXPERT, ScriptedPlanner, TableQuality, TruthFeasibility, ev_params, make_episode, short
 
-from pipeline.agents import METHODS, make_agent, rollout
+from pipeline.agents.registry import METHODS, make_agent
+from pipeline.agents.rollout import rollout
 from pipeline.agents.registry import needs_llm_backend
 from pipeline.env import VirtualHomeEnv
 from pipeline.text import candidate_text
@@ -48,6 +49,7 @@ def _critics(env, quality=None):
         "feasibility": Recording(StopHatingFeasibility(env)),
         "quality": Recording(quality or TableQuality({"done": 0.0}, default=9.0)),
         "dgap": Recording(quality or TableQuality({"done": 0.0}, default=9.0)),
+        "quality_progress": Recording(quality or TableQuality({"done": 0.0}, default=9.0)),
     }
 
 

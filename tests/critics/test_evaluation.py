@@ -1,9 +1,11 @@
-"""Held-out critic metrics beyond the metric modules: ranking within a state, Spearman without the stop rows."""
+"""Held-out critic metrics beyond the metric modules: ranking within a state, Spearman without the stop rows,
+means per kind, and splits scored apart."""
 
 import numpy as np
 import pandas as pd
+import pytest
 
-from pipeline.critics.evaluation import evaluate_regressor, expert_top1
+from pipeline.critics.evaluation import evaluate_regressor, expert_top1, spearman_within_state, state_groups
 
 
 def _rows():
@@ -51,3 +53,81 @@ def test_spearman_without_the_stop_rows_leaves_them_out():
     ranks_true, ranks_pred = df.score[keep].rank(), pd.Series([9.0, 3.0, 5.0, 7.0, 1.0]).rank()
     assert np.isclose(res["spearman_actions"], np.corrcoef(ranks_true, ranks_pred)[0, 1])
     assert res["spearman"] < res["spearman_actions"]
+
+
+def _states():
+    """Rows of 6 states, interleaved (grouping must follow the state text, not the row order):
+    A expert + 2 (one the stop signal), B expert + 1, C one row, D final state (the stop signal is the
+    expert) + 2, E constant labels, F expert + 2 with constant scores."""
+    rows = [  # state, action, kind, label, score
+        ("A", "e", "expert", 10.0, 9.0),
+        ("B", "e", "expert", 10.0, 5.0),
+        ("A", "x", "suboptimal", 5.0, 3.0),
+        ("D", "done", "expert", 10.0, 1.0),
+        ("C", "z", "suboptimal", 3.0, 4.0),
+        ("A", "done", "suboptimal", 4.0, 2.0),
+        ("E", "p", "suboptimal", 6.0, 1.0),
+        ("B", "y", "suboptimal", 6.0, 7.0),
+        ("D", "u", "suboptimal", 2.0, 2.0),
+        ("E", "q", "suboptimal", 6.0, 2.0),
+        ("F", "e", "expert", 10.0, 5.0),
+        ("D", "v", "suboptimal", 7.0, 3.0),
+        ("E", "r", "suboptimal", 6.0, 3.0),
+        ("F", "s", "suboptimal", 8.0, 5.0),
+        ("F", "t", "suboptimal", 3.0, 5.0),
+    ]
+    df = pd.DataFrame(
+        {
+            "text": [f"goal: g | room: {s} || action: {a}" for s, a, *_ in rows],
+            "action": [a for _, a, *_ in rows],
+            "kind": [k for _, _, k, *_ in rows],
+            "score": [y for *_, y, _ in rows],
+            "feasible": 1,
+        }
+    )
+    return df, np.array([p for *_, p in rows])
+
+
+def test_ranking_metrics_by_hand():
+    df, scores = _states()
+    res = evaluate_regressor(_Fixed(scores), df)
+    # ranked: A (hit), B (7 > 5), D (stop expert 1 < 3), F (a tie) -> 1 of 4
+    assert res["states_ranked"] == 4 and res["expert_top1"] == 0.25
+    assert res["expert_top1_by_expert"] == {"done": {"top1": 0.0, "states": 1}, "action": {"top1": 1 / 3, "states": 3}}
+    # >= 3 rows, non-constant labels: A rho 1, D labels (10, 2, 7) vs scores (1, 2, 3): rho -0.5, F constant
+    # scores: 0; B (2 rows) and E (constant labels) left out
+    assert res["states_spearman"] == 3 and np.isclose(res["spearman_within_state"], (1.0 - 0.5 + 0.0) / 3)
+    assert res["mean_by_kind"] == {
+        "expert": {"pred": 5.0, "label": 10.0, "n": 4},
+        "suboptimal": {"pred": 37 / 11, "label": 56 / 11, "n": 11},
+    }
+    assert np.isclose(res["spearman"], pd.Series(df.score).corr(pd.Series(scores), method="spearman"))  # global
+
+
+def test_within_state_spearman_needs_three_rows():
+    df, scores = _states()
+    assert spearman_within_state(df, scores, min_rows=2) == (pytest.approx((1.0 - 1.0 - 0.5 + 0.0) / 4), 4)  # B: -1
+
+
+def test_state_groups_follow_the_text_before_the_candidate():
+    df, _ = _states()
+    groups = {df.text[i[0]].split(" || ")[0][-1]: list(i) for i in state_groups(df)}
+    assert groups == {"A": [0, 2, 5], "B": [1, 7], "D": [3, 8, 11], "C": [4], "E": [6, 9, 12], "F": [10, 13, 14]}
+
+
+def test_each_split_is_scored_alone(tmp_path_factory):
+    """One report's splits match each split evaluated alone by a fresh, uncached scorer."""
+    from pipeline.critics.evaluation import evaluate_critics
+    from pipeline.critics.scorer import load_critic
+    from tests.critics.critic_fakes import synthetic_frame, trained_critics
+
+    t = trained_critics(tmp_path_factory)
+    other = synthetic_frame(12, 7, "novel_tasks")
+    report = evaluate_critics(None, t["cq"], None, {"validation": t["val"], "novel_tasks": other})
+    for split, df in (("validation", t["val"]), ("novel_tasks", other)):
+        alone = evaluate_regressor(load_critic(t["cq"], cache_size=0), df[df.feasible == 1])
+        got = report["splits"][split]["cq"]
+        assert got["n"] == alone["n"] and got["states_ranked"] == alone["states_ranked"]
+        for key in ("mse", "spearman", "expert_top1", "spearman_within_state"):
+            assert got[key] == pytest.approx(alone[key], abs=1e-6), (split, key)  # float32 batching noise
+    assert report["splits"]["validation"]["cq"]["n"] != report["splits"]["novel_tasks"]["cq"]["n"]

@@ -18,7 +18,7 @@ from pipeline.critics.model import (
     split_state_action,
     train_feasibility_critic,
 )
-from pipeline.text import CRITIC_RENDERING_VERSION
+from pipeline.text import ACTION_SEP, CRITIC_RENDERING_VERSION
 from tests.critics.critic_fakes import synthetic_frame, trained_critics
 from tests.params_helpers import default_params
 
@@ -75,25 +75,74 @@ def test_report_is_json(report):
     assert "cf_accuracy_novel_scenes" in report["targets"]
 
 
-def test_pair_encoding_keeps_the_action(trained):
+def test_packed_encoding_keeps_the_action(trained):
     from transformers import AutoTokenizer
+
+    from pipeline.critics.model import CANDIDATE_TOKENS, state_tokens
 
     tok = AutoTokenizer.from_pretrained(str(trained["backbone"]))
     text = "goal: x | see: " + " ".join(f"cup({i})" for i in range(200)) + " || action: grab plate(7)"
     state, action = split_state_action(text)
     assert action == "action: grab plate 7" and state.startswith("goal: x | see: cup 0 cup 1 ")
-    enc = encode(tok, [text], 48)
-    ids, mask = enc["input_ids"][0], enc["candidate_mask"][0]
-    assert len(ids) == 48 and tok.decode(ids).endswith("action : grab plate 7 [SEP]")
-    assert tok.decode([t for t, m in zip(ids, mask) if m]) == "action : grab plate 7"  # the pooled tokens
-    batch = encode(tok, [text, "goal: y || action: walk cup(3)"], 48, return_tensors="pt")
-    assert batch["input_ids"].shape == batch["candidate_mask"].shape == (2, 48)
-    assert batch["candidate_mask"][1].sum() == len(tok.tokenize("action: walk cup 3"))
-    assert sum(encode(tok, ["no separator here"], 48)["candidate_mask"][0]) == len(
-        tok.tokenize("no separator here")
-    )  # all text tokens
+    (pack,) = encode(tok, [text], 48)
+    ids, pooled = pack["input_ids"], pack["candidate_ids"]
+    n_state = state_tokens(48) + 2
+    assert len(ids) == n_state + len(tok.tokenize("action: grab plate 7")) + 1 and pack["rows"] == [0]
+    assert tok.decode(ids).endswith("[SEP] action : grab plate 7 [SEP]")  # the state was cut, not the action
+    assert tok.decode([t for t, m in zip(ids, pooled) if m]) == "action : grab plate 7"  # the pooled tokens
+    assert pack["token_type_ids"] == [0] * n_state + [1] * (len(ids) - n_state)
+    assert pack["position_ids"] == list(range(len(ids)))
+    long = "s || action: " + " ".join(["walk"] * 100)
+    assert len(encode(tok, [long], 48)[0]["input_ids"]) == 3 + CANDIDATE_TOKENS  # [CLS] s [SEP] + candidate
+    (alone,) = encode(tok, ["no separator here"], 48)  # all state: its text tokens are pooled
+    assert sum(alone["candidate_ids"]) == len(tok.tokenize("no separator here")) and set(alone["segment_ids"]) == {0}
     # raw planner text that is not an action keeps its parentheses
     assert split_state_action("s || action: grab ((cup")[1] == "action: grab ((cup"
+
+
+def test_rows_of_one_state_share_a_pack(trained):
+    from transformers import AutoTokenizer
+
+    from pipeline.critics.model import collate_packs
+
+    tok = AutoTokenizer.from_pretrained(str(trained["backbone"]))
+    texts = ["goal: a || action: walk cup(1)", "goal: b || action: grab x(2)", "goal: a || action: open box(3)"]
+    packs = encode(tok, texts, 64)
+    assert [p["rows"] for p in packs] == [[0, 2], [1]]
+    p = packs[0]
+    n_state = len(tok.tokenize("goal: a")) + 2
+    c1, c2 = len(tok.tokenize("action: walk cup 1")) + 1, len(tok.tokenize("action: open box 3")) + 1
+    assert tok.decode(p["input_ids"]) == "[CLS] goal : a [SEP] action : walk cup 1 [SEP] action : open box 3 [SEP]"
+    assert p["segment_ids"] == [0] * n_state + [1] * c1 + [2] * c2
+    assert p["candidate_ids"] == [0] * n_state + [1] * (c1 - 1) + [0] + [2] * (c2 - 1) + [0]
+    # each candidate at the positions it has right after the state alone
+    assert p["position_ids"] == list(range(n_state + c1)) + list(range(n_state, n_state + c2))
+    assert p["token_type_ids"] == [0] * n_state + [1] * (c1 + c2)
+    assert [q["rows"] for q in encode(tok, texts, 64, max_candidates=1)] == [[0], [1], [2]]
+    batch = collate_packs([{**q, "labels": [1.0] * len(q["rows"])} for q in packs], tok.pad_token_id)
+    assert batch["input_ids"].shape == batch["segment_ids"].shape == (2, len(p["input_ids"]))
+    assert (batch["segment_ids"][1, -3:] == -1).all() and (batch["candidate_ids"][1, -3:] == 0).all()
+    assert batch["labels"].shape == (3,)
+
+
+def test_packed_attention_mask():
+    import torch
+
+    from pipeline.critics.model import packed_attention_mask
+
+    seg = torch.tensor([[0, 0, 1, 1, 2, -1]])
+    m = packed_attention_mask(seg, torch.float32)
+    assert m.shape == (1, 1, 6, 6) and m.dtype == torch.float32
+    allowed = (m[0, 0] == 0).int().tolist()
+    assert allowed == [
+        [1, 1, 0, 0, 0, 0],  # state: the state
+        [1, 1, 0, 0, 0, 0],
+        [1, 1, 1, 1, 0, 0],  # candidate 1: the state and itself
+        [1, 1, 1, 1, 0, 0],
+        [1, 1, 0, 0, 1, 0],  # candidate 2
+        [0, 0, 0, 0, 0, 1],  # padding: padding only, never an empty row
+    ]
+    assert m.min().item() == torch.finfo(torch.float32).min
 
 
 def test_history_comes_before_the_seen_objects_so_truncation_cuts_those(trained):
@@ -111,19 +160,23 @@ def test_history_comes_before_the_seen_objects_so_truncation_cuts_those(trained)
         " | see: kitchen counter 0[closed] "
     )
     assert state.endswith(" | rooms: kitchen 1 bath room 2") and action == "action: putback cup 5 table 9"
-    decoded = tok.decode(encode(tok, [text], 64)["input_ids"][0])
+    decoded = tok.decode(encode(tok, [text], 64)[0]["input_ids"])
     assert "history : walk cup 5 ; grab cup 5" in decoded and "rooms" not in decoded
     # a goal with " | " in it (or any other set of parts) is left in its order, only compacted
     odd = "goal: a | b | see: x(1) | history: none || action: walk x(1)"
     assert split_state_action(odd)[0] == "goal: a | b | see: x 1 | history: none"
 
 
-def test_stratified_sample():
+def test_sample_takes_whole_states():
     df = synthetic_frame(60, 3)
     s = sample_rows(df, 100, seed=1)
-    assert len(s) <= 100 and len(s) >= 95
-    share = df.perturbation.value_counts(normalize=True)
-    assert (s.perturbation.value_counts(normalize=True) - share).abs().max() < 0.05
+    assert 90 <= len(s) <= 100
+    state = lambda d: d["text"].str.partition(ACTION_SEP)[0]  # noqa: E731
+    full = state(df).value_counts()
+    kept = state(s).value_counts()
+    assert (kept == full[kept.index]).all()  # every kept state with all its rows, so they share a pack
+    share = df.kind.value_counts(normalize=True)
+    assert (s.kind.value_counts(normalize=True) - share).abs().max() < 0.1
     assert sample_rows(df, 100, seed=1).equals(s)
     assert len(sample_rows(df, None, 0)) == len(df)
     assert (critic_rows(df, "quality").feasible == 1).all()
@@ -148,19 +201,21 @@ def test_weighted_loss_is_the_weighted_mean():
     from pipeline.critics.model import CandidatePooledCritic
 
     class Encoder(torch.nn.Module):
-        config = type("C", (), {"hidden_size": 2, "hidden_dropout_prob": 0.0})()
+        config = type("C", (), {"hidden_size": 2, "hidden_dropout_prob": 0.0, "pad_token_id": 0})()
 
-        def forward(self, input_ids, attention_mask):
+        def forward(self, input_ids, attention_mask, position_ids, **kw):
             return type("O", (), {"last_hidden_state": input_ids.unsqueeze(-1).float().repeat(1, 1, 2)})()
 
     model = CandidatePooledCritic(Encoder(), "feasibility").eval()
-    batch = dict(
-        input_ids=torch.tensor([[1, 2], [3, 4]]),
-        attention_mask=torch.ones(2, 2, dtype=torch.long),
-        candidate_mask=torch.ones(2, 2, dtype=torch.long),
+    batch = dict(  # one pack: candidates 1 and 2 of one state
+        input_ids=torch.tensor([[5, 1, 2, 3, 4]]),
+        segment_ids=torch.tensor([[0, 1, 1, 2, 2]]),
+        candidate_ids=torch.tensor([[0, 1, 1, 2, 2]]),
+        position_ids=torch.tensor([[0, 1, 2, 1, 2]]),
         labels=torch.tensor([1.0, 0.0]),
     )
     out = model(**batch, weights=torch.tensor([3.0, 1.0]))
+    assert out["logits"].shape == (2,)
     each = torch.nn.functional.binary_cross_entropy_with_logits(out["logits"], batch["labels"], reduction="none")
     assert out["loss"].item() == pytest.approx(((3 * each[0] + each[1]) / 4).item())
     assert model(**batch)["loss"].item() == pytest.approx(each.mean().item())

@@ -165,9 +165,15 @@ def test_rendering_mismatch(trained, tmp_path):
 def test_input_format_mismatch(trained, tmp_path):
     d = _copy(trained["cf"], tmp_path)
     meta = json.loads((d / META_FILE).read_text())
+    meta["input_format"] = "state-action-pair/compact-ids-v2"  # a checkpoint from before packing
+    (d / META_FILE).write_text(json.dumps(meta))
+    with pytest.raises(RenderingMismatch, match=r"'state-action-pair/compact-ids-v2'.*`dvc repro train_cf`"):
+        load_critic(d)
+    d = _copy(trained["cq"], tmp_path / "q")
+    meta = json.loads((d / META_FILE).read_text())
     meta["input_format"] = "plain-v0"
     (d / META_FILE).write_text(json.dumps(meta))
-    with pytest.raises(RenderingMismatch, match="plain-v0"):
+    with pytest.raises(RenderingMismatch, match=r"'plain-v0'.*`dvc repro train_cq`"):
         load_critic(d)
 
 
@@ -198,6 +204,7 @@ def test_bench_script_writes_report(trained, tmp_path):
                 "32",
                 "--batch1-rows",
                 "4",
+                "--no-encoding",
                 "--out",
                 str(out),
             ]
@@ -213,3 +220,30 @@ def test_bench_script_writes_report(trained, tmp_path):
     assert {"fp32", "int8", "int8_vs_fp32"} <= set(cf["quality"]) and "spearman" in report["critics"]["cq"]["quality"][
         "int8"
     ]
+
+
+def test_bench_script_compares_packed_with_pair_encoding(trained, tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "bench_critics", Path(__file__).resolve().parents[2] / "scripts" / "bench_critics.py"
+    )
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    data = tmp_path / "rows.parquet"
+    trained["test"].to_parquet(data)
+    out = tmp_path / "speed.json"
+    args = ["--data", str(data), "--backbone", str(trained["backbone"]), "--num-layers", "2", "--max-length", "96"]
+    args += ["--train-batch", "8", "--train-steps", "1", "--score-states", "3", "--out", str(out)]
+    assert bench.main(args) == 0
+    enc = json.loads(out.read_text())["encoding"]
+    assert "critics" not in json.loads(out.read_text())
+    for layout in ("data_order", "4_per_state"):
+        t = enc["train_forward_backward"][layout]
+        assert t["old"]["rows"] == t["new"]["rows"] == 8 and t["ratio_new_over_old"] > 0
+        assert t["new"]["packs"] < 8
+    for q in ("fp32", "int8"):
+        for mode in ("per_step", "bulk"):
+            e = enc["score_cold"][q][mode]
+            assert e["old"]["candidates"] == e["new"]["candidates"] == 12 and e["ratio_new_over_old"] > 0

@@ -266,3 +266,34 @@ def test_taking_back_what_was_just_put_is_a_feasible_row_at_the_floor(similarity
             assert undo_candidates(step.env, step.observation, step.history, regrab) == []
         else:
             assert found == []
+
+
+def test_progress_labels_beside_the_similarity_labels(data):
+    """`progress_score`: the expert's 10 and the negatives' labels as in `score`; suboptimal rows in the band, by
+    the steps they cost (pipeline.critics.oracle); a stop before the goal and an undo at the episode's end at 3."""
+    _, (df, _) = data
+    assert list(df.columns[:4]) == ["text", "feasible", "score", "progress_score"]
+    keep = df[df.kind != "suboptimal"]
+    assert (keep.progress_score == keep.score).all()
+    sub = df[df.kind == "suboptimal"]
+    assert sub.progress_score.between(3, 9).all() and set(sub.progress_score) <= {3.0, 6.0, 9.0}
+    assert (sub[sub.action == "done"].progress_score == 3.0).all()
+    assert sub.progress_score.nunique() > 1  # the label tells the rows apart
+
+
+def test_copy_with_label_puts_the_chosen_column_in_score(data, tmp_path):
+    from pipeline.critics.synthesis import copy_with_label
+    from pipeline.io import read_parquet, write_parquet
+
+    _, (df, _) = data
+    src = tmp_path / "src"
+    for split in ("train", "validation"):
+        write_parquet(df, src / f"{split}.parquet")
+    out = copy_with_label(src, "progress_score", tmp_path / "dst")
+    got = read_parquet(out / "train.parquet")
+    assert got.score.tolist() == df.progress_score.tolist() and got.text.tolist() == df.text.tolist()
+    with pytest.raises(ValueError, match="label column"):
+        copy_with_label(src, "feasible", tmp_path / "bad")
+    write_parquet(df.drop(columns="progress_score"), src / "train.parquet")
+    with pytest.raises(ValueError, match="rerun"):
+        copy_with_label(src, "progress_score", tmp_path / "old")

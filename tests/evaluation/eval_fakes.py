@@ -22,7 +22,12 @@ def fake_components(monkeypatch):
         "components",
         lambda spec: (
             ScriptedPlanner(),
-            {"feasibility": ConstantCritic(), "quality": ConstantCritic(), "dgap": ConstantCritic()},
+            {
+                "feasibility": ConstantCritic(),
+                "quality": ConstantCritic(),
+                "quality_progress": ConstantCritic(),
+                "dgap": ConstantCritic(),
+            },
         ),
     )
 

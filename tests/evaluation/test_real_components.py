@@ -5,7 +5,7 @@ import pytest
 
 from pipeline.evaluation import runner
 from pipeline.evaluation.runner import EvalSpec, run_jobs
-from pipeline.planners.local import LocalPlanner, demonstrations, train_local_planner
+from pipeline.planners.local import LocalPlanner, PromptFormat, demonstrations, train_local_planner
 from pipeline.records import read_records
 from pipeline.text import render_critic_input
 from tests.critics.critic_fakes import trained_critics
@@ -23,7 +23,8 @@ def spec(tmp_path_factory):
         "planner.local", n_layer=2, n_head=2, n_embd=64, epochs=60, batch_size=8, learning_rate=3e-3, max_length=256
     )
     with one_training_thread():
-        train_local_planner(demonstrations(episodes), demonstrations(episodes)[:4], params, planner_dir)
+        examples = demonstrations(episodes, PromptFormat.from_params(params))
+        train_local_planner(examples, examples[:4], params, planner_dir)
     critics = trained_critics(tmp_path_factory)
     return EvalSpec(
         section("planner.backend", type="local").model_dump(),

@@ -138,3 +138,16 @@ def test_step_limit_grows_with_the_expert_plan(tmp_path, episodes, fake_componen
         run_jobs([("lid", "test")], episodes, spec, tmp_path, task_runner="sequential")[("lid", "test")]
     )
     assert {r["max_steps"] for r in recs} == {2 * expert_len}
+
+
+def test_every_ablation_runs_through_the_runner(tmp_path, episodes, fake_components):
+    """Table 3's rows, ours included: ddcg_cq_progress takes critics['quality_progress'] (models/cq_progress in the
+    ablations stage), ddcg_oracle builds its critics from the simulator."""
+    from pipeline.evaluation.flow import ABLATIONS
+
+    assert {"ddcg_cq_progress", "ddcg_oracle"} <= set(ABLATIONS)
+    paths = run_jobs([(m, "test") for m in ABLATIONS], episodes, SPEC, tmp_path, task_runner="sequential")
+    for (method, _), path in paths.items():
+        recs = read_records(path)
+        assert [r["method"] for r in recs] == [method] * 3 and all(r["success"] for r in recs), method
+        assert all(r["agent_errors"] == 0 for r in recs)

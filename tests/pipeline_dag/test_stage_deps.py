@@ -78,7 +78,8 @@ def test_closure_follows_imports_transitively():
 
 def test_docstring_only_modules_run_no_code():
     assert not runs_code(REPO / "pipeline/__init__.py")
-    assert runs_code(REPO / "pipeline/agents/__init__.py")
+    assert not runs_code(REPO / "pipeline/agents/__init__.py")
+    assert runs_code(REPO / "pipeline/env/__init__.py")
 
 
 def test_covered_needs_the_file_or_a_folder_above_it():

@@ -33,7 +33,9 @@ class RandomPlanner:
         held = [(n_, i) for n_, i in ctx.observation.holding]
         verb = self.rng.choice(VERBS + ["WALK", "WALK", "GRAB", "GRAB"])  # walks and grabs: full hands, mid-trip
         if ARITY[verb] == 2:
-            first = self.rng.choice(held) if held and self.rng.random() < 0.8 else tuple(reversed(self.rng.choice(known)))
+            first = (
+                self.rng.choice(held) if held and self.rng.random() < 0.8 else tuple(reversed(self.rng.choice(known)))
+            )
             second = tuple(reversed(self.rng.choice(known)))
             action = Action(verb, (first, second))
         else:

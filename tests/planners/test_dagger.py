@@ -53,7 +53,7 @@ def test_labels_on_the_experts_own_path_are_its_next_actions():
         )
         for s in expert_steps(ep)  # the state is read while the replay stands at it
     ]
-    assert expert_labels(visited, PromptFormat()) == demonstrations([ep])
+    assert expert_labels(visited, PromptFormat()) == demonstrations([ep], PromptFormat())
 
 
 @pytest.fixture(scope="module")

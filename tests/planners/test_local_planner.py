@@ -9,6 +9,7 @@ from pipeline.planners.base import PlannerContext
 from pipeline.planners.local import (
     CheckpointError,
     LocalPlanner,
+    PromptFormat,
     anonymize_ids,
     build_tokenizer,
     demonstrations,
@@ -25,11 +26,11 @@ from tests.training_helpers import one_training_thread
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     episodes = [kitchen_episode(1, "a"), kitchen_episode(2, "b"), kitchen_episode(1, "c", into="table")]
-    examples = demonstrations(episodes)
     out = tmp_path_factory.mktemp("planner")
     params = section(
         "planner.local", n_layer=2, n_head=2, n_embd=64, epochs=60, batch_size=8, learning_rate=3e-3, max_length=256
     )
+    examples = demonstrations(episodes, PromptFormat.from_params(params))
     with one_training_thread():
         meta = train_local_planner(examples, examples[:4], params, out)
     return out, meta, episodes
@@ -37,7 +38,7 @@ def trained(tmp_path_factory):
 
 def test_demonstrations_cover_every_step_and_done():
     ep = kitchen_episode(1)
-    ex = demonstrations([ep])
+    ex = demonstrations([ep], PromptFormat())
     assert len(ex) == len(ep.expert_plan) + 1
     assert ex[-1].target == "done" and ex[0].target.startswith("walk dining_room(")
     # ids are renumbered by first mention, jointly over the prompt and the target

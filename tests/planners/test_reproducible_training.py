@@ -12,13 +12,13 @@ REPO = Path(__file__).resolve().parents[2]
 TRAIN = """
 import sys, torch
 torch.set_num_threads(int(sys.argv[2]))  # what the machine would give; training must not depend on it
-from pipeline.planners.local import demonstrations, train_local_planner
+from pipeline.planners.local import PromptFormat, demonstrations, train_local_planner
 from tests.fixtures import kitchen_episode
 from tests.params_helpers import section
 episodes = [kitchen_episode(1, "a"), kitchen_episode(2, "b"), kitchen_episode(1, "c", into="table")]
-examples = demonstrations(episodes)
 params = section("planner.local", n_layer=1, n_head=2, n_embd=32, epochs=2, batch_size=4, max_length=256,
                  dropout=0.1, learning_rate=3e-3)
+examples = demonstrations(episodes, PromptFormat.from_params(params))
 train_local_planner(examples, examples[:4], params, sys.argv[1])
 """
 

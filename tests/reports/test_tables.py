@@ -62,3 +62,18 @@ def test_tables_and_plots_written(tmp_path):
         pd.DataFrame({"tau": [5, 7], "beta": [1, 1], "sr": [0, 0], "goal_progress": [20.0, 35.0]}), tmp_path / "c.png"
     )
     assert all((tmp_path / f).stat().st_size > 1000 for f in ("a.png", "b.png", "c.png"))
+
+
+def test_table3_has_our_rows_with_no_paper_numbers(tmp_path):
+    records = {
+        **RECORDS,
+        ("ddcg_cq_progress", "in_distribution"): [rec("a", True, 4, 4), rec("b", True, 5, 5)],
+        ("ddcg_oracle", "in_distribution"): [rec("a", True, 3, 3), rec("b", True, 4, 4)],
+    }
+    write_tables(records, "Ours: test provenance.", tmp_path)
+    t3 = (tmp_path / "table3.md").read_text()
+    assert "| DDCG, C_Q on progress labels (ours) | 100.0 | 100.0 (2/2) [34.2, 100.0] | - | - |" in t3
+    assert "| DDCG, oracle critics (ours, an upper bound) | 100.0 | 100.0 (2/2) [34.2, 100.0] | - | - |" in t3
+    csv = pd.read_csv(tmp_path / "table3.csv")
+    assert list(csv.method) == ["ddcg", "ddcg_no_cf", "ddcg_no_cq", "ddcg_no_sim", "ddcg_cq_progress", "ddcg_oracle"]
+    assert csv.set_index("method").loc[["ddcg_cq_progress", "ddcg_oracle"], "in_distribution_paper_sr"].isna().all()

@@ -1,0 +1,56 @@
+"""DDCG with oracle critics: the simulator's verdict as C_F and the progress label as C_Q, read from each turn's
+state, behind a planner that ranks infeasible actions and detours above the expert's."""
+
+import pytest
+from agent_fakes import ev_params
+
+from pipeline.agents.registry import make_agent
+from pipeline.agents.rollout import rollout
+from pipeline.agents.oracle import OracleDDCGAgent
+from pipeline.critics.synthesis import other_actions
+from pipeline.env.parser import parse_action
+from pipeline.planners.base import Candidate
+from pipeline.tasks.expert import expert_next_action
+from pipeline.text import short_action
+from tests.fixtures import kitchen_episode
+
+# often refused in the kitchen episodes: put into the closed microwave, grab a counter, open a table
+TRAPS = ["[PUTIN] <plate> (901) <microwave> (297)", "[GRAB] <kitchen_counter> (230)", "[OPEN] <table> (226)"]
+
+
+class DistractedPlanner:
+    """Replays the history in its own copy of the episode and proposes, most probable first: up to two actions
+    the simulator refuses there, one feasible action that is not the expert's, then the expert's next action."""
+
+    name = "distracted"
+
+    def __init__(self, episode):
+        self.episode = episode
+
+    def propose(self, ctx, n=4):
+        env, _ = self.episode.make_env()
+        for line in ctx.history:
+            assert env.step(line).executed
+        expert = expert_next_action(self.episode, env)
+        bad = [t for t in TRAPS if not env.is_feasible(t)][:2]
+        other = next(a for a in other_actions(env, env.observe()) if a != expert and env.is_feasible(a))
+        texts = [*bad, short_action(other), short_action(expert)]
+        return [Candidate(t, parse_action(t), -float(i)) for i, t in enumerate(texts)][:n]
+
+    def propose_plan(self, ctx, max_steps):  # pragma: no cover - not used by DDCG
+        raise NotImplementedError
+
+
+@pytest.mark.parametrize("episode", [kitchen_episode(1, "oracle-1"), kitchen_episode(2, "oracle-2", into="table")])
+def test_ddcg_with_oracle_critics_sends_only_feasible_actions_and_solves_the_episode(episode):
+    agent = make_agent("ddcg_oracle", DistractedPlanner(episode), {}, ev_params(), tau=7.0, n_candidates=4)
+    assert isinstance(agent, OracleDDCGAgent) and agent.method == "ddcg_oracle"
+    rec = rollout(episode, agent, max_steps=30, seed=0)
+    assert rec.method == "ddcg_oracle" and rec.success and rec.stop_reason == "goal"
+    assert rec.n_sent == rec.n_executed and not rec.any_failure and rec.agent_errors == 0
+    assert rec.rejected_cf > 0 and rec.rejected_cq > 0  # the traps and the detours were proposed, and turned down
+    verdicts = [p.verdict for s in rec.step_records for p in s.proposals]
+    assert "infeasible" in verdicts and "low_quality" in verdicts
+    # the planner alone sends its top-ranked trap and never gets past it
+    lid = rollout(episode, make_agent("lid", DistractedPlanner(episode), {}, ev_params()), max_steps=10, seed=0)
+    assert not lid.success and lid.n_executed < lid.n_sent
