@@ -84,7 +84,7 @@ critics:
     batch_size: 16
     epochs: 2.0
     seed: 42
-    max_train_rows: 3600  # within the 15-minute training budget
+    max_train_rows: 8000  # above the synthesized train rows: C_F trains on all of them
     max_val_rows: 600
     evals_per_epoch: 1
     class_balance: verb  # feasible rows of open/close/switch... weighted up to their verb's infeasible ones
