@@ -112,7 +112,7 @@ critics:
     batch_size: 16
     epochs: 2.0
     seed: 42
-    max_train_rows: 6800  # C_F's and C_Q's rows together: the same data and training time as both critics
+    max_train_rows: 11200  # C_F's and C_Q's rows together: the same data as both critics
     max_val_rows: 600
     evals_per_epoch: 1
     class_balance: none
