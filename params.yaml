@@ -156,6 +156,7 @@ evaluation:
   dask_address:
   methods:
   - lid
+  - lid_checked
   - inner_monologue
   - dgap
   - progprompt

@@ -12,10 +12,12 @@ from pipeline.agents.baselines import (
     TreePlannerAgent,
 )
 from pipeline.agents.ddcg import DDCGAgent
+from pipeline.agents.lid_checked import LIDCheckedAgent
 from pipeline.agents.oracle import OracleDDCGAgent
 
 METHODS = (
     "lid",
+    "lid_checked",  # LID as its authors evaluated it: a precondition check and resampling before sending
     "inner_monologue",
     "dgap",
     "progprompt",
@@ -115,6 +117,8 @@ def make_agent(
 
     if method == "lid":
         return LIDAgent(planner, timeout_s=timeout, **method_kwargs)
+    if method == "lid_checked":
+        return LIDCheckedAgent(planner, n_candidates=2 * n, timeout_s=timeout, **method_kwargs)
     if method == "inner_monologue":
         return InnerMonologueAgent(planner, n_candidates=n, timeout_s=timeout, **method_kwargs)
     if method == "dgap":

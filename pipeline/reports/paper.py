@@ -6,7 +6,7 @@ SPLIT_NAMES = {"in_distribution": "In-Distribution", "novel_scenes": "Novel Scen
 # method -> split -> (Exec, SR); None where the paper prints "-"
 TABLE2 = {
     "mldt": {"in_distribution": (38.0, 34.0), "novel_scenes": (32.0, 31.0), "novel_tasks": (34.0, 33.0)},
-    "lid": {"in_distribution": (None, 46.7), "novel_scenes": (None, 32.2), "novel_tasks": (None, 25.5)},
+    "lid_checked": {"in_distribution": (None, 46.7), "novel_scenes": (None, 32.2), "novel_tasks": (None, 25.5)},
     "progprompt": {"in_distribution": (87.3, 82.3), "novel_scenes": (38.7, 32.3), "novel_tasks": (49.7, 49.0)},
     "tree_planner": {"in_distribution": (None, None), "novel_scenes": (89.3, 41.7), "novel_tasks": (90.3, 52.3)},
     "inner_monologue": {"in_distribution": (79.7, 79.3), "novel_scenes": (54.3, 53.3), "novel_tasks": (47.3, 46.0)},
@@ -25,7 +25,8 @@ TABLE3 = {
 }
 NAMES = {
     "mldt": "MLDT",
-    "lid": "LID (LM policy alone)",
+    "lid": "LM policy alone (ours: LID without its action check)",
+    "lid_checked": "LID (LM policy, its action check)",
     "progprompt": "ProgPrompt",
     "tree_planner": "Tree-Planner",
     "inner_monologue": "Inner Monologue",
@@ -37,4 +38,4 @@ NAMES = {
     "ddcg_cq_progress": "DDCG, C_Q on progress labels (ours)",
     "ddcg_oracle": "DDCG, oracle critics (ours, an upper bound)",
 }
-PAPER_NAMES = {"lid": "LID-ADG", "dgap": "DGAP-GPT4", "ddcg": "DDCG-GPT4"}
+PAPER_NAMES = {"lid_checked": "LID-ADG", "dgap": "DGAP-GPT4", "ddcg": "DDCG-GPT4"}

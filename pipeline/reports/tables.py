@@ -11,7 +11,7 @@ from pipeline.records import summarize
 from pipeline.reports.paper import NAMES, PAPER_DISCREPANCY, PAPER_NAMES, SPLIT_NAMES, SPLITS, TABLE2, TABLE3
 from pipeline.reports.stats import ALPHA, Paired, adjust, by_episode, paired, wilson
 
-TABLE2_ROWS = ["mldt", "lid", "progprompt", "tree_planner", "inner_monologue", "dgap", "ddcg"]
+TABLE2_ROWS = ["mldt", "lid", "lid_checked", "progprompt", "tree_planner", "inner_monologue", "dgap", "ddcg"]
 TABLE3_ROWS = ["ddcg", "ddcg_no_cf", "ddcg_no_cq", "ddcg_no_sim", "ddcg_cq_progress", "ddcg_oracle"]
 REF = "ddcg"  # every other row of a table is tested against it
 POOLED = "pooled"

@@ -116,9 +116,12 @@ def test_table2_sr_cells(reported):
     ]
     # 1/11: centre (0.09091 + 0.17461) / 1.34922 = 0.19680, half-width 1.96 * sqrt(0.00751 + 0.00794) / 1.34922
     # = 0.18056 -> [1.62, 37.74]; 0/10: [0, 27.75]
-    lid = row(t2, "LID (LM policy alone) (paper: LID-ADG)")
+    lid = row(t2, "LM policy alone (ours: LID without its action check)")
     assert lid[2] == "9.1 (1/11) [1.6, 37.7]" and lid[6] == "0.0 (0/10) [0.0, 27.8]"
     assert lid[-1] == "3.2 (1/31) [0.6, 16.2]"  # 1/31: centre 0.08383, half-width 0.07811
+    checked = row(t2, "LID (LM policy, its action check) (paper: LID-ADG)")  # the paper's LID-ADG row is here
+    assert checked[2] == "not run" and checked[3:5] == ["-", "46.7"] and checked[11:13] == ["-", "25.5"]
+    assert lid[3:5] == ["-", "-"]
     pp = row(t2, "ProgPrompt")
     assert pp[1:3] == ["needs an LLM backend", "needs an LLM backend"] and pp[3:5] == ["87.3", "82.3"]
     assert row(t2, "MLDT")[2] == "not run" and row(t2, "DGAP (paper: DGAP-GPT4)")[-1] == "not run"
@@ -126,8 +129,8 @@ def test_table2_sr_cells(reported):
 
 def test_table2_paired_tests_and_sentence(reported):
     t2 = (reported / "table2.md").read_text()
-    assert row(t2, "LID (LM policy alone)", paired=True) == [
-        "LID (LM policy alone)",
+    assert row(t2, "LM policy alone (ours: LID without its action check)", paired=True) == [
+        "LM policy alone (ours: LID without its action check)",
         "6:0 of 10, p 0.031, Holm 0.219",
         "3:0 of 10, p 0.250, Holm 1.000",
         "1:0 of 10, p 1.000, Holm 1.000",
@@ -143,7 +146,7 @@ def test_table2_paired_tests_and_sentence(reported):
     assert t2.strip().splitlines()[-1] == "ProgPrompt: needs an LLM backend: open-loop programs end early."
     assert sentence(t2) == (
         "Significant at 0.05 after Holm's correction over this table's 8 comparisons: DDCG above "
-        "LID (LM policy alone) pooled over the three test splits (10:0 discordant episodes, Holm p 0.016). "
+        "LM policy alone (ours: LID without its action check) pooled over the three test splits (10:0 discordant episodes, Holm p 0.016). "
         "Every other difference is a tie at this sample size."
     )
 

@@ -1,0 +1,101 @@
+"""LID as its authors evaluated it: the LM policy's action passes a precondition check before it is sent.
+
+In LID's interactive evaluation (`behavior_cloning/interactive_interface.py`, `sample_action`, with
+`model_exploration_p = 1`), the policy's argmax action is first checked by hand-written rules
+(`check_logical_before_unity`, `can_perform_action`): the object is in the observation; a grabbed object is
+grabbable, not already held and close; a put's target is close, of the right kind and, for putin, open;
+open/close/switchon change the object's state; a put follows a grab of that object; a walk to an object the
+agent is already close to is refused. A refused action is resampled from the policy's distribution, and after
+50 resamples a random action from the valid action space is drawn, until one passes. Only then is it sent.
+The DDCG paper's LID-ADG row comes from that protocol.
+
+Here: the check is the simulator's own precondition check from the current state (the rules above are a
+hand-written copy of it), plus LID's refusal of a walk to an object already close. The policy's top proposal is
+checked first, then its `n_candidates`-wide beam in order (a deterministic stand-in for resampling), then
+random walks to a room or a visible object (LID's random valid action, restricted to the one verb that needs
+no precondition). The stop rule is the common one (base.STOP_RULE): a top-ranked stop ends the episode.
+"""
+
+from __future__ import annotations
+
+from pipeline.agents.base import AgentBase, Decision, StepRecord, Turn, is_stop, proposal_record, stop_decision
+from pipeline.env.actions import Action
+from pipeline.env.environment import VirtualHomeEnv
+from pipeline.planners.base import Candidate
+
+RANDOM_TRIES = 20  # random walks drawn before the agent gives up and sends the top proposal
+
+
+class LIDCheckedAgent(AgentBase):
+    method = "lid_checked"
+
+    def __init__(self, planner, *, n_candidates: int = 8, timeout_s: float | None = None):
+        super().__init__(planner, timeout_s=timeout_s)
+        self.n = n_candidates
+        self.env = VirtualHomeEnv()
+
+    def reset(self, episode, rng):
+        super().reset(episode, rng)
+        episode.make_env(self.env)
+
+    def passes(self, c: Candidate, turn: Turn) -> bool:
+        """LID's check: the simulator would execute it, and it is no walk to an object already close."""
+        if c.action is None:
+            return False
+        a = c.action
+        if a.verb == "WALK" and a.ids and a.ids[0] in turn.observation.close:
+            return False
+        return self.env.is_feasible(a)
+
+    def _random_walk(self, turn: Turn) -> Action | None:
+        obs = turn.observation
+        targets = [(n, i) for n, i in obs.rooms if i != obs.room[1]]
+        targets += [(o.class_name, o.id) for o in obs.objects if o.id not in obs.close]
+        for _ in range(min(RANDOM_TRIES, len(targets))):
+            name, i = targets[int(self.rng.integers(len(targets)))]
+            a = Action("WALK", ((name, i),))
+            if self.env.is_feasible(a):
+                return a
+        return None
+
+    def act(self, turn: Turn, rec: StepRecord) -> Decision:
+        self.env.restore(turn.snapshot.state)
+        ctx = self.context(turn)
+        first = self.propose(ctx, 1, rec)
+        precs = [proposal_record(c, 0) for c in first]
+        rec.proposals.extend(precs)
+        if is_stop(first[0]):
+            return stop_decision(precs)
+        for p in precs[1:]:
+            p.verdict = "unused"
+        if self.passes(first[0], turn):
+            precs[0].verdict = "chosen"
+            return Decision(action=first[0].action)
+        precs[0].verdict = "infeasible"
+        tried = {_key(first[0])}
+        wide = self.propose(ctx, self.n, rec)
+        for c in wide:
+            p = proposal_record(c, 1)
+            rec.proposals.append(p)
+            if is_stop(c) or _key(c) in tried:
+                p.verdict = "unused" if is_stop(c) else "duplicate"
+                continue
+            tried.add(_key(c))
+            if self.passes(c, turn):
+                p.verdict = "chosen"
+                for q in wide[wide.index(c) + 1 :]:
+                    rec.proposals.append(proposal_record(q, 1))
+                    rec.proposals[-1].verdict = "unused"
+                return Decision(action=c.action, reason="the top proposal failed LID's check")
+            p.verdict = "infeasible"
+        walk = self._random_walk(turn)
+        if walk is not None:
+            rec.proposals.append(proposal_record(Candidate(str(walk), walk), 2))
+            rec.proposals[-1].verdict = "sampled"
+            return Decision(action=walk, reason=f"no proposal of {self.n} passed LID's check: a random valid walk")
+        c = first[0]
+        return Decision(action=c.action if c.action is not None else c.text, reason="nothing passed LID's check")
+
+
+def _key(c: Candidate) -> str:
+    return c.action.script() if c.action is not None else "text:" + c.text.strip()
