@@ -381,6 +381,10 @@ stages:
       - reports/tuning.json
       - reports/plots/sr_vs_tau.csv
       - models/planner/planner_meta.json
+      - data/episodes
+      - data/test_episodes
+      - pipeline/tasks
+      - pipeline/env
     params:
       - planner.backend.type
       - planner.backend.model

@@ -41,5 +41,6 @@ if __name__ == "__main__":
             "reports/tuning.json",
             "reports/plots/sr_vs_tau.csv",
             "reports",
+            episodes_dirs=["data/episodes", "data/test_episodes"],
         ),
     )

@@ -146,7 +146,8 @@ def test_table2_paired_tests_and_sentence(reported):
     assert t2.strip().splitlines()[-1] == "ProgPrompt: needs an LLM backend: open-loop programs end early."
     assert sentence(t2) == (
         "Significant at 0.05 after Holm's correction over this table's 8 comparisons: DDCG above "
-        "LM policy alone (ours: LID without its action check) pooled over the three test splits (10:0 discordant episodes, Holm p 0.016). "
+        "LM policy alone (ours: LID without its action check) pooled over the three test splits "
+        "(10:0 discordant episodes, Holm p 0.016). "
         "Every other difference is a tie at this sample size."
     )
 

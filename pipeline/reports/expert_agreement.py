@@ -1,0 +1,88 @@
+"""How often the planner proposed the expert's next action, on the states a method's own episodes visited.
+
+Each state is rebuilt by replaying the record's sent actions from the episode's start (the simulator is
+deterministic; a failed action leaves the state as it was), and the expert plans from it
+(`pipeline.tasks.expert.expert_next_action`). The planner's proposals are those of the step's first planner
+call: one for `lid` (its top proposal), `planner.num_candidates` for `ddcg` (what its critics choose from).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+from tqdm import tqdm
+
+from pipeline.env.environment import VirtualHomeEnv
+from pipeline.tasks.episode import Episode
+from pipeline.tasks.expert import ExpertError, Unsolvable, expert_next_action
+
+DEFINITIONS = {
+    "states": "decision states of the method's episodes (steps whose first planner call gave proposals) where "
+    "the expert has a next action",
+    "dead_ends": "states from which no plan reaches the goal (an object shut in a container that cannot be "
+    "opened); not in `states`",
+    "expert_failures": "states the expert could not plan from for another reason (should be 0); not in `states`",
+    "expert_top1_pct": "100 * states whose first proposal is the expert's next action / states",
+    "expert_in_first_k_pct": "100 * states where the expert's next action is among the first call's proposals "
+    "(k of them: `proposals_per_state`) / states",
+    "proposals_per_state": "mean number of proposals of the first planner call, over `states`",
+}
+_DEAD, _FAILED = "dead end", "expert failed"
+
+
+def replayed_states(episode: Episode, record: dict, env: VirtualHomeEnv) -> Iterator[tuple[tuple[str, ...], dict]]:
+    """(executed actions so far, step record) per step, with `env` in the state the step was decided in."""
+    episode.make_env(env)
+    executed: tuple[str, ...] = ()
+    for step in record.get("step_records") or []:
+        if step.get("restored"):
+            raise ValueError(f"{episode.episode_id}: a record that restores snapshots is not replayed step by step")
+        state = env.state
+        yield executed, step
+        env.restore(state)
+        action = step.get("action")
+        if action is not None and env.step(action).executed:
+            executed += (action,)
+    if bool(episode.goal.holds(env.state)) != bool(record.get("success")):
+        raise ValueError(f"{episode.episode_id}: replaying its record did not end where the record says it did")
+
+
+def expert_agreement(records: list[dict], episodes: dict[str, Episode], desc: str = "expert agreement") -> dict:
+    env, memo = VirtualHomeEnv(), {}
+    n = top1 = in_first = dead = failed = shown = 0
+    for r in tqdm(records, desc=desc, unit="episode", mininterval=5):
+        ep = episodes[r["episode_id"]]
+        for executed, step in replayed_states(ep, r, env):
+            first = [p for p in step.get("proposals") or [] if p.get("attempt", 0) == 0]
+            if not first:
+                continue
+            key = (ep.episode_id, executed)  # the state is a function of the executed actions
+            if key not in memo:
+                try:
+                    a = expert_next_action(ep, env)
+                    memo[key] = a.script() if a is not None else None
+                except Unsolvable:
+                    memo[key] = _DEAD
+                except ExpertError:
+                    memo[key] = _FAILED
+            expert = memo[key]
+            if expert is None:
+                continue
+            if expert in (_DEAD, _FAILED):
+                dead += expert == _DEAD
+                failed += expert == _FAILED
+                continue
+            actions = [p.get("action") for p in first]
+            n += 1
+            shown += len(actions)
+            top1 += actions[0] == expert
+            in_first += expert in actions
+    pct = lambda k: 100.0 * k / n if n else None  # noqa: E731
+    return {
+        "states": n,
+        "dead_ends": dead,
+        "expert_failures": failed,
+        "expert_top1_pct": pct(top1),
+        "expert_in_first_k_pct": pct(in_first),
+        "proposals_per_state": shown / n if n else None,
+    }

@@ -1,0 +1,64 @@
+"""The expert's next action against the planner's proposals, on states rebuilt from a record (hand-built episode:
+a plate to put in the microwave; the planner replays the expert's own plan unless told otherwise)."""
+
+import copy
+
+import pytest
+
+from pipeline.agents.baselines import LIDAgent
+from pipeline.agents.rollout import rollout
+from pipeline.reports.expert_agreement import expert_agreement, replayed_states
+from pipeline.env import VirtualHomeEnv
+from pipeline.tasks.expert import expert_plan_from
+from tests.agents.agent_fakes import ScriptedPlanner, make_episode, short
+
+PUTIN = "[PUTIN] <plate> (2001) <microwave> (297)"
+
+
+@pytest.fixture
+def episode(apartment1):
+    return make_episode(apartment1)
+
+
+@pytest.fixture
+def plan(episode):
+    env = VirtualHomeEnv()
+    episode.make_env(env)
+    return expert_plan_from(episode, env)
+
+
+def record(episode, planner, max_steps=12):
+    return rollout(episode, LIDAgent(planner), max_steps, seed=0).to_dict()
+
+
+def test_a_perfect_planner_agrees_on_every_state(episode, plan):
+    got = expert_agreement([record(episode, ScriptedPlanner(plan))], {episode.episode_id: episode})
+    assert got["states"] == len(plan) and got["expert_top1_pct"] == 100.0 and got["dead_ends"] == 0
+
+
+def test_states_after_a_refused_action_are_counted_with_the_unchanged_state(episode, plan):
+    # putin before opening: refused every time, the state never changes, the expert says open each time
+    k = next(i for i, a in enumerate(plan) if a.startswith("[OPEN]"))
+    at_open = tuple(short(a) for a in plan[:k])
+    rec = record(episode, ScriptedPlanner(plan, table={at_open: [(PUTIN, 0.0)]}), max_steps=6)
+    got = expert_agreement([rec], {episode.episode_id: episode})
+    assert got["states"] == 6 and got["expert_top1_pct"] == pytest.approx(100 * k / 6)
+
+
+def test_the_expert_among_the_first_calls_proposals(episode, plan):
+    rec = record(episode, ScriptedPlanner(plan))
+    step = rec["step_records"][1]
+    right = dict(step["proposals"][0])
+    step["proposals"] = [{**right, "action": PUTIN, "text": "putin"}, right]
+    step["proposals"].append({**right, "attempt": 1, "action": "[WALK] <kitchen> (201)"})  # a later call: not counted
+    got = expert_agreement([rec], {episode.episode_id: episode})
+    n = len(plan)
+    assert got["expert_top1_pct"] == pytest.approx(100 * (n - 1) / n) and got["expert_in_first_k_pct"] == 100.0
+    assert got["proposals_per_state"] == pytest.approx((n + 1) / n)
+
+
+def test_a_record_that_does_not_replay_to_its_outcome_is_an_error(episode, plan):
+    rec = copy.deepcopy(record(episode, ScriptedPlanner(plan)))
+    rec["step_records"][-1]["action"] = "[WALK] <bathroom> (11)"  # the last step is not the one that was sent
+    with pytest.raises(ValueError, match="did not end where the record says"):
+        list(replayed_states(episode, rec, VirtualHomeEnv()))
