@@ -127,6 +127,7 @@ evaluation:
   steps_per_expert_step: 1.5  # a longer task gets 1.5x its expert plan, the same for every method
   max_retries: 3
   fallback: best_rejected
+  critics_judge_stop: false  # true: DDCG, its ablations and DGAP let the critics judge the planner's top-ranked stop
   sim_feedback: true  # DDCG and DGAP read the simulator's failure of their last action (pipeline/agents/ddcg.py)
   selection: argmax
   tau_grid:

@@ -198,6 +198,7 @@ class EvaluationParams(Section):
     steps_per_expert_step: float | None = Field(gt=0)
     max_retries: int = Field(ge=0)  # rejected proposals per step before the fallback
     fallback: Literal["best_rejected", "stop"]
+    critics_judge_stop: bool  # the planner's top-ranked stop goes to the critics like any candidate (ddcg.py)
     sim_feedback: bool  # DDCG, its ablations and DGAP read their last action's simulator failure (ddcg.py)
     selection: Literal["argmax", "sample"]
     tau_grid: list[float]

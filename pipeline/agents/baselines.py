@@ -25,7 +25,7 @@ from pipeline.agents.base import (
     send_top,
     stop_decision,
 )
-from pipeline.agents.ddcg import Entry, GuidedAgent
+from pipeline.agents.ddcg import STOP_KEY, Entry, GuidedAgent
 from pipeline.env.actions import Action
 from pipeline.env.goals import RELATIONS, Goal, Predicate
 from pipeline.planners.base import Candidate
@@ -146,6 +146,7 @@ class DGAPAgent(GuidedAgent):
         return e.logprob + e.quality / self.beta
 
     def fallback_pick(self, rejected):
+        rejected = [e for e in rejected if e.key != STOP_KEY]  # a stop the score rejected is never the fallback
         if not rejected:
             return None, "every proposal had failed before at this state"
         best = max(rejected, key=lambda e: (e.quality, e.logprob, -e.order))

@@ -23,10 +23,12 @@ Choices the paper leaves open, stated:
     pi(a) = sum of their probabilities.
   - Unparsable candidates go to the critics as raw text (C_F is trained on syntax-breaking
     negatives, §3.3); if a critic lets one through, the simulator's parser rejects it.
-  - The planner's stop signal, the same rule for every method (pipeline.agents.base.STOP_RULE): in any
-    proposal round, a stop as the planner's top-ranked proposal ends the episode; a stop ranked lower is
-    dropped from the candidates. No critic judges, vetoes or passes a stop, so an ablation that removes a
-    critic changes nothing about when an episode ends.
+  - The planner's stop signal (pipeline.agents.base.STOP_RULE): in any proposal round, a stop as the
+    planner's top-ranked proposal ends the episode; a stop ranked lower is dropped from the candidates.
+    With `judge_stop` (params `evaluation.critics_judge_stop`) the top-ranked stop is instead a candidate
+    the critics judge like any other (they are trained on stop rows: the expert's where the goal holds,
+    premature ones below it): it ends the episode only if it passes and Eq. 3 chooses it; rejected, it gets
+    its feedback line, is not judged again at this step, and the fallback never picks it.
   - The simulator's answer (`sim_feedback`, on by default, for DDCG, its ablations and DGAP alike):
     the critics judge before execution, but a closed-loop agent also sees whether what it sent
     executed. After a failure, "failed: <action>: <simulator message>" joins the feedback of the
@@ -104,6 +106,7 @@ class GuidedAgent(AgentBase):
         widen_on_retry: bool = False,
         patience: int = 2,
         sim_feedback: bool = True,
+        judge_stop: bool = False,
         timeout_s: float | None = None,
     ):
         super().__init__(planner, timeout_s=timeout_s)
@@ -116,6 +119,7 @@ class GuidedAgent(AgentBase):
         self.n, self.max_retries, self.fallback = n_candidates, max_retries, fallback
         self.selection, self.widen, self.patience = selection, widen_on_retry, patience
         self.sim_feedback = bool(sim_feedback)
+        self.judge_stop = bool(judge_stop)
         self._idle = 0
         self._sent: Candidate | None = None
         self._memory = FailureMemory()  # stays empty without sim_feedback
@@ -178,12 +182,12 @@ class GuidedAgent(AgentBase):
             cands = self.propose(ctx, self.n * (attempt + 1) if self.widen else self.n, rec)
             precs = [proposal_record(c, attempt) for c in cands]
             rec.proposals.extend(precs)
-            if is_stop(cands[0]):  # STOP_RULE: the planner's top-ranked stop ends the episode, in any round
+            if is_stop(cands[0]) and not self.judge_stop:  # STOP_RULE: the top-ranked stop ends the episode
                 return stop_decision(precs)
             pool: dict[str, Entry] = {}
-            for c, p in zip(cands, precs):
+            for i, (c, p) in enumerate(zip(cands, precs)):
                 key = _key(c)
-                if is_stop(c):  # STOP_RULE: a stop ranked lower is dropped; no critic sees it
+                if is_stop(c) and (i > 0 or not self.judge_stop):  # a stop ranked lower is dropped, unjudged
                     p.verdict = "unused"
                 elif key in self._memory.keys:
                     p.verdict = "failed_before"
@@ -204,6 +208,9 @@ class GuidedAgent(AgentBase):
                 for e in accepted:
                     e.rec.verdict = "chosen" if e is chosen else "not_chosen"
                 self._idle = 0
+                if is_stop(chosen.cand):  # judge_stop: the critics passed the planner's top-ranked stop
+                    chosen.rec.verdict = "stop"
+                    return Decision(stop="planner_stop", reason="the critics passed the planner's top-ranked stop")
                 return self._send(chosen.cand)
             rejected.extend(entries)
             feedback.extend(f for f in fb if f not in feedback)
@@ -285,7 +292,7 @@ class DDCGAgent(GuidedAgent):
     def fallback_pick(self, rejected):
         if not rejected:
             return None, "every proposal had failed before at this state"
-        eligible = [e for e in rejected if e.passed_cf and e.quality is not None]
+        eligible = [e for e in rejected if e.passed_cf and e.quality is not None and e.key != STOP_KEY]
         if not eligible:
             return None, "no proposal passed C_F, and a C_F-rejected action is never sent"
         best = max(eligible, key=lambda e: (e.quality, e.logprob, -e.order))

@@ -112,6 +112,7 @@ def make_agent(
         fallback=ev.fallback,
         selection=ev.selection,
         sim_feedback=ev.sim_feedback,
+        judge_stop=ev.critics_judge_stop,
         timeout_s=timeout,
     )
 

@@ -118,6 +118,62 @@ def test_without_cq_the_stop_is_honoured_exactly_as_with_it(episode):
     assert set(ends.values()) == {("planner_stop", 1, 1)}
 
 
+# -- critics_judge_stop -----------------------------------------------------------------------------
+JUDGE = {"critics_judge_stop": True}
+AFTER_TWO = tuple(short(a) for a in EXPERT[:2])
+
+
+def _premature_stop_planner():
+    """After two actions the planner ranks "done" first, the expert's next action second."""
+    return ScriptedPlanner(table={AFTER_TWO: [("done", -0.1), (EXPERT[2], -1.0)]})
+
+
+@pytest.mark.parametrize("method", ("ddcg", "ddcg_no_cf", "dgap"))
+def test_judging_the_stop_lets_a_low_score_veto_a_premature_stop(episode, method):
+    env = VirtualHomeEnv()
+    quality = TableQuality({"done": 0.0}, default=9.0)
+    critics = {"feasibility": TruthFeasibility(env), "quality": Recording(quality), "dgap": Recording(quality)}
+    agent = _make(method, _premature_stop_planner(), critics, n_candidates=2, params=JUDGE)
+    rec = rollout(episode, agent, max_steps=20, seed=0, env=env)
+    assert rec.success and rec.stop_reason == "goal" and rec.n_sent == len(EXPERT)
+    assert [p.verdict for p in rec.step_records[2].proposals] == [FIRST_REJECTION.get(method, "low_quality"), "chosen"]
+    judged = critics["dgap" if method == "dgap" else "quality"].actions
+    assert "done" in judged
+    plain = rollout(episode, _make(method, _premature_stop_planner(), critics, n_candidates=2), 20, 0, env=env)
+    assert plain.stop_reason == "planner_stop" and plain.n_sent == 2  # the default: the stop is final
+
+
+def test_a_stop_the_critics_pass_ends_the_episode(episode):
+    env = VirtualHomeEnv()
+    critics = {"feasibility": TruthFeasibility(env), "quality": TableQuality({"done": 9.5}, default=9.0)}
+    rec = rollout(
+        episode, _make("ddcg", _premature_stop_planner(), critics, n_candidates=2, params=JUDGE), 20, 0, env=env
+    )
+    assert rec.stop_reason == "planner_stop" and rec.n_sent == 2
+    assert [p.verdict for p in rec.step_records[2].proposals] == ["stop", "not_chosen"]
+
+
+def test_without_cq_a_judged_stop_still_ends_the_episode(episode):
+    """C_F passes any stop (stopping breaks no rule), so w/o C_Q the judged stop ends the episode as before."""
+    env = VirtualHomeEnv()
+    critics = {"feasibility": TruthFeasibility(env)}
+    agent = _make("ddcg_no_cq", _premature_stop_planner(), critics, n_candidates=2, params=JUDGE)
+    rec = rollout(episode, agent, 20, 0, env=env)
+    assert rec.stop_reason == "planner_stop" and rec.n_sent == 2
+
+
+def test_a_rejected_stop_is_never_the_fallback(episode):
+    """Everything scores below tau and "done" scores highest: the fallback sends the best action, not the stop."""
+    env = VirtualHomeEnv()
+    critics = {"feasibility": TruthFeasibility(env), "quality": TableQuality({"done": 4.0}, default=1.0)}
+    params = {**JUDGE, "max_retries": 0}
+    rec = rollout(
+        episode, _make("ddcg", _premature_stop_planner(), critics, n_candidates=2, params=params), 3, 0, env=env
+    )
+    third = rec.step_records[2]
+    assert third.fallback == "best_rejected" and third.action == EXPERT[2]
+
+
 # -- boundaries --------------------------------------------------------------------------------
 class ConstantFeasibility:
     def __init__(self, p):
