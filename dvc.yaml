@@ -245,6 +245,7 @@ stages:
       - models/cf
       - models/cq
       - models/dgap
+      - models/cq_progress
     metrics:
       - reports/critic_metrics.json:
           cache: false
