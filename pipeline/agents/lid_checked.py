@@ -18,7 +18,17 @@ no precondition). The stop rule is the common one (base.STOP_RULE): a top-ranked
 
 from __future__ import annotations
 
-from pipeline.agents.base import AgentBase, Decision, StepRecord, Turn, is_stop, proposal_record, stop_decision
+from pipeline.agents.base import (
+    AgentBase,
+    Decision,
+    StepRecord,
+    Turn,
+    is_stop,
+    proposal_record,
+    send_top,
+    stop_decision,
+)
+from pipeline.agents.baselines import _key
 from pipeline.env.actions import Action
 from pipeline.env.environment import VirtualHomeEnv
 from pipeline.planners.base import Candidate
@@ -74,18 +84,19 @@ class LIDCheckedAgent(AgentBase):
         precs[0].verdict = "infeasible"
         tried = {_key(first[0])}
         wide = self.propose(ctx, self.n, rec)
-        for c in wide:
-            p = proposal_record(c, 1)
-            rec.proposals.append(p)
-            if is_stop(c) or _key(c) in tried:
-                p.verdict = "unused" if is_stop(c) else "duplicate"
+        wprecs = [proposal_record(c, 1) for c in wide]
+        rec.proposals.extend(wprecs)
+        for p in wprecs:
+            p.verdict = "unused"  # what is left after the chosen one, and any stop
+        for c, p in zip(wide, wprecs):
+            if is_stop(c):
+                continue
+            if _key(c) in tried:
+                p.verdict = "duplicate"
                 continue
             tried.add(_key(c))
             if self.passes(c, turn):
                 p.verdict = "chosen"
-                for q in wide[wide.index(c) + 1 :]:
-                    rec.proposals.append(proposal_record(q, 1))
-                    rec.proposals[-1].verdict = "unused"
                 return Decision(action=c.action, reason="the top proposal failed LID's check")
             p.verdict = "infeasible"
         walk = self._random_walk(turn)
@@ -93,9 +104,4 @@ class LIDCheckedAgent(AgentBase):
             rec.proposals.append(proposal_record(Candidate(str(walk), walk), 2))
             rec.proposals[-1].verdict = "sampled"
             return Decision(action=walk, reason=f"no proposal of {self.n} passed LID's check: a random valid walk")
-        c = first[0]
-        return Decision(action=c.action if c.action is not None else c.text, reason="nothing passed LID's check")
-
-
-def _key(c: Candidate) -> str:
-    return c.action.script() if c.action is not None else "text:" + c.text.strip()
+        return Decision(action=send_top(first[0]), reason="nothing passed LID's check")
