@@ -267,6 +267,7 @@ stages:
       - pipeline/agents
       - &evaluation pipeline/evaluation
       - &records pipeline/records.py
+      - &critic_base pipeline/critics/base.py
       - &metric_modules pipeline/critics/metric_modules.py
       - &critic_model pipeline/critics/model.py
       - &scorer pipeline/critics/scorer.py
@@ -307,6 +308,7 @@ stages:
       - pipeline/agents
       - *evaluation
       - *records
+      - *critic_base
       - *metric_modules
       - *critic_model
       - *scorer
@@ -345,6 +347,7 @@ stages:
       - pipeline/agents
       - *evaluation
       - *records
+      - *critic_base
       - *metric_modules
       - *critic_model
       - *scorer

@@ -145,6 +145,9 @@ class CriticTrainParams(Section):
     # "verb" (C_F): where a candidate verb has fewer feasible than infeasible rows, its feasible rows are
     # weighted up to the same total (critics.model.row_weights)
     class_balance: Literal["none", "verb"]
+    # ours, beyond the paper's MSE: weight of a pairwise ranking term over each state's rows (regression
+    # critics only; 0 = the paper's loss)
+    rank_loss_weight: float = Field(ge=0)
 
 
 # Table 1 of the paper (RoBERTa-base, max length 256, lr 1e-5, AdamW, wd 0.01, warmup 0.1, batch 32, 5 epochs, seed 42),
@@ -163,6 +166,7 @@ TABLE1_TRAIN = dict(
     max_val_rows=None,
     evals_per_epoch=1,
     class_balance="none",
+    rank_loss_weight=0.0,
 )
 
 
@@ -182,6 +186,12 @@ class CriticsParams(Section):
     quality: CriticTrainParams
     dgap: CriticTrainParams
     scoring: CriticScoringParams
+
+    @model_validator(mode="after")
+    def _rank_loss_regression_only(self):
+        if self.feasibility.rank_loss_weight:
+            raise ValueError("critics.feasibility.rank_loss_weight: C_F is a classifier; ranking is for C_Q and DGAP")
+        return self
 
     def train_params(self, critic: Literal["feasibility", "quality", "dgap"]) -> CriticTrainParams:
         """The parameters critic `critic` trains with, after the preset."""

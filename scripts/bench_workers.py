@@ -4,7 +4,7 @@ Runs one method on the same episodes once per worker count, each into a fresh re
 resumed), with the committed planner, critics and tuning, and reports episodes per minute and the speed-up
 over one worker. Not part of `dvc repro`: it reads the models and `reports/tuning.json` that the DAG made.
 
-Usage: python scripts/bench_workers.py [--method ddcg] [--split in_distribution] [--episodes 24] [--workers 1 2]"""
+Usage: python scripts/bench_workers.py [--method ddcg] [--split validation] [--episodes 24] [--workers 1 2]"""
 
 from __future__ import annotations
 
@@ -20,17 +20,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import pipeline.orchestration  # noqa: E402,F401  (first: Prefect's settings before Prefect is imported)
 from pipeline.config import load_params  # noqa: E402
-from pipeline.evaluation.flow import _rows, make_spec  # noqa: E402
+from pipeline.critics.base import CRITIC_DIRS  # noqa: E402
+from pipeline.evaluation.flow import episode_rows, make_spec  # noqa: E402
 from pipeline.evaluation.runner import run_jobs  # noqa: E402
 from pipeline.records import read_records  # noqa: E402
-
-CRITICS = {"feasibility": "models/cf", "quality": "models/cq", "dgap": "models/dgap"}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--method", default="ddcg")
-    ap.add_argument("--split", default="in_distribution")
+    ap.add_argument("--split", default="validation", help="a split of data/episodes (never a test split)")
     ap.add_argument("--episodes", type=int, default=24, help="episodes, evenly spaced through the split")
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--out", default="reports/eval_scaling.json")
@@ -41,13 +40,13 @@ def main() -> None:
     spec = make_spec(
         params,
         "models/planner",
-        CRITICS,
+        CRITIC_DIRS,
         tuning["tau"],
         tuning["beta"],
         tuning.get("dgap_threshold"),
         tuning.get("feasibility_threshold"),
     )
-    rows = {args.split: _rows("data/test_episodes", args.split, args.episodes)}
+    rows = {args.split: episode_rows("data/episodes", args.split, args.episodes)}
     runs = []
     for w in args.workers:
         with tempfile.TemporaryDirectory() as tmp:

@@ -7,10 +7,10 @@ import sys
 
 from pipeline.orchestration import run_stage  # first: it sets Prefect's environment before Prefect is imported
 
+from pipeline.critics.base import CRITIC_DIRS, PROGRESS_CQ_DIR  # noqa: E402
 from pipeline.evaluation.flow import ABLATIONS, TEST_SPLITS, evaluate_flow  # noqa: E402
 
-CRITICS = {"feasibility": "models/cf", "quality": "models/cq", "dgap": "models/dgap"}
-ABLATION_CRITICS = {**CRITICS, "quality_progress": "models/cq_progress"}  # ddcg_cq_progress's C_Q
+ABLATION_CRITICS = {**CRITIC_DIRS, "quality_progress": PROGRESS_CQ_DIR}  # ddcg_cq_progress's C_Q
 
 
 def body(p, which: str):
@@ -21,7 +21,7 @@ def body(p, which: str):
         list(TEST_SPLITS),
         "data/test_episodes",  # built by build_test_episodes from episodes.test_seed
         "models/planner",
-        ABLATION_CRITICS if which == "ablations" else CRITICS,
+        ABLATION_CRITICS if which == "ablations" else CRITIC_DIRS,
         "reports/tuning.json",
         f"data/records/{which}",
     )
@@ -32,7 +32,7 @@ def body(p, which: str):
             ["validation"],
             "data/episodes",
             "models/planner",
-            CRITICS,
+            CRITIC_DIRS,
             "reports/tuning.json",
             f"data/records/{which}",
         )

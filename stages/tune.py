@@ -3,9 +3,8 @@ Outs: reports/tuning.json."""
 
 from pipeline.orchestration import run_stage  # first: it sets Prefect's environment before Prefect is imported
 
+from pipeline.critics.base import CRITIC_DIRS  # noqa: E402
 from pipeline.evaluation.flow import tune_flow  # noqa: E402
-
-CRITICS = {"feasibility": "models/cf", "quality": "models/cq", "dgap": "models/dgap"}
 
 if __name__ == "__main__":
     run_stage(
@@ -14,7 +13,7 @@ if __name__ == "__main__":
             p,
             "data/episodes",
             "models/planner",
-            CRITICS,
+            CRITIC_DIRS,
             "data/records/tuning",
             "reports/tuning.json",
             "reports/plots/sr_vs_tau.csv",

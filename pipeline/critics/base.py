@@ -17,3 +17,8 @@ class QualityCritic(Protocol):
     def score(self, texts: list[str]) -> np.ndarray:
         """Quality score per text, on the 0-10 scale of the synthesized labels."""
         ...
+
+
+# Where the DAG's train stages write each critic (their DVC outs), by the kind the agents and the scorer name.
+CRITIC_DIRS = {"feasibility": "models/cf", "quality": "models/cq", "dgap": "models/dgap"}
+PROGRESS_CQ_DIR = "models/cq_progress"  # C_Q trained on the progress labels (ddcg_cq_progress)

@@ -148,14 +148,16 @@ def evaluate_critics(
     threshold: float = 0.5,
     quantize: bool = False,
     batch_size: int = 64,
+    cq_progress_path: str | Path | None = None,
 ) -> dict:
-    """Metrics of each given critic (a None path is skipped) on each split; JSON-able (None for undefined)."""
+    """Metrics of each given critic (a None path is skipped) on each split; JSON-able (None for undefined).
+    The C_Q trained on progress labels (`cq_progress_path`) is scored against `progress_score`, its label."""
     critics = {
         name: load_critic(p, batch_size=batch_size, quantize=quantize)
-        for name, p in (("cf", cf_path), ("cq", cq_path), ("dgap", dgap_path))
+        for name, p in (("cf", cf_path), ("cq", cq_path), ("dgap", dgap_path), ("cq_progress", cq_progress_path))
         if p is not None
     }
-    for name, want in (("cf", "feasibility"), ("cq", "quality"), ("dgap", "dgap")):
+    for name, want in (("cf", "feasibility"), ("cq", "quality"), ("dgap", "dgap"), ("cq_progress", "quality")):
         if name in critics and critics[name].kind != want:
             raise ValueError(f"{critics[name].path}: expected a {want} critic, found kind {critics[name].kind!r}")
     report: dict = {
@@ -183,6 +185,11 @@ def evaluate_critics(
         if "dgap" in critics:
             entry["dgap"] = evaluate_regressor(critics["dgap"], df)
             entry["dgap"]["feasible_rows"] = evaluate_regressor(critics["dgap"], df[df["feasible"] == 1])
+        if "cq_progress" in critics:
+            feasible = df[df["feasible"] == 1]
+            entry["cq_progress"] = evaluate_regressor(
+                critics["cq_progress"], feasible.assign(score=feasible["progress_score"])
+            )
         report["splits"][split] = entry
     report["targets"] = _targets(report["splits"])
     return report

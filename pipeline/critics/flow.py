@@ -84,6 +84,12 @@ def evaluate_critics_flow(model_dirs: dict[str, str], data_dirs: tuple[str, ...]
 
     files = {s: Path(d) / f"{s}.parquet" for d in data_dirs for s in SPLITS if (Path(d) / f"{s}.parquet").exists()}
     data = {s: load_critic_data(files[s]) for s in SPLITS if s != "train" and s in files}
-    metrics = evaluate_critics(model_dirs["feasibility"], model_dirs["quality"], model_dirs["dgap"], data)
+    metrics = evaluate_critics(
+        model_dirs["feasibility"],
+        model_dirs["quality"],
+        model_dirs["dgap"],
+        data,
+        cq_progress_path=model_dirs.get("quality_progress"),
+    )
     write_json(metrics, report_path)
     return metrics

@@ -29,7 +29,7 @@ def spread(rows: list, limit: int | None) -> list:
     return [rows[i * len(rows) // limit] for i in range(limit)]
 
 
-def _rows(episodes_dir: str, split: str, limit: int | None) -> list[dict]:
+def episode_rows(episodes_dir: str, split: str, limit: int | None) -> list[dict]:
     df = read_parquet(Path(episodes_dir) / f"{split}.parquet", f"{split} episodes")
     return spread(df.to_dict("records"), limit)
 
@@ -84,7 +84,7 @@ def tune_flow(
     params.evaluation.feasibility_threshold. DGAP's threshold gets its own search on its own grid, at the tuned
     beta that its Eq. 3 shares with DDCG. No stop bar is tuned: the stop rule is the same for all (STOP_RULE)."""
     ev = params.evaluation
-    rows = {"validation": _rows(episodes_dir, "validation", ev.validation_episodes)}
+    rows = {"validation": episode_rows(episodes_dir, "validation", ev.validation_episodes)}
     curve = []
 
     def score_at(tau: float, beta: float, method: str = "ddcg", threshold: float | None = None) -> tuple[float, float]:
@@ -172,7 +172,7 @@ def evaluate_flow(
         print(f"{m}: not run with the {backend!r} planner backend ({why})")
         write_not_run(records_dir, m, why)  # the report prints the reason in place of numbers
     methods = [m for m in methods if m not in skipped]
-    rows = {s: _rows(episodes_dir, s, ev.episodes_per_split) for s in splits}
+    rows = {s: episode_rows(episodes_dir, s, ev.episodes_per_split) for s in splits}
     spec = make_spec(
         params,
         planner_dir,

@@ -16,10 +16,13 @@ from __future__ import annotations
 
 import hashlib
 import json
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from prefect import flow, task
+from pipeline.orchestration import api_for_workers  # first: it sets Prefect's environment before Prefect is imported
+
+from prefect import flow, task  # noqa: E402
 from prefect.futures import as_completed
 from prefect.task_runners import ProcessPoolTaskRunner, ThreadPoolTaskRunner
 from tqdm import tqdm
@@ -247,10 +250,12 @@ def run_jobs(
     elif pending:
         pending_file = records_dir / ".pending.json"
         pending_file.write_text(json.dumps(pending))
+        shared = api_for_workers() if task_runner == "processes" else nullcontext()
         try:
-            fan_out.with_options(task_runner=runner)(
-                spec, str(pending_file), {f"{m}/{s}": str(p) for (m, s), p in paths.items()}, key
-            )
+            with shared:
+                fan_out.with_options(task_runner=runner)(
+                    spec, str(pending_file), {f"{m}/{s}": str(p) for (m, s), p in paths.items()}, key
+                )
         finally:
             pending_file.unlink(missing_ok=True)
     for (method, split), path in paths.items():

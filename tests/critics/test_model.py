@@ -267,3 +267,25 @@ def test_table1_preset():
         assert t.num_layers is None and t.max_train_rows is None
     cpu = default_params(critics={"preset": "cpu"}).critics
     assert cpu.train_params("quality") == cpu.quality  # no preset: params.yaml's own section
+
+
+def test_rank_loss_is_for_the_regression_critics_only():
+    from pipeline.config import ParamsError
+
+    assert default_params(critics={"quality": {"rank_loss_weight": 1.0}}).critics.quality.rank_loss_weight == 1.0
+    with pytest.raises(ParamsError, match="critics.feasibility.rank_loss_weight"):
+        default_params(critics={"feasibility": {"rank_loss_weight": 1.0}})
+    assert default_params(critics={"preset": "table1"}).critics.train_params("quality").rank_loss_weight == 0.0
+
+
+def test_progress_critic_is_scored_against_its_own_labels(trained):
+    # progress labels in the reverse order of the similarity ones: the C_Q trained on similarity must rank
+    # them backwards, so a report that read `score` instead of `progress_score` would show a positive rho
+    test = trained["test"].assign(progress_score=lambda d: 10.0 - d["score"])
+    report = evaluate_critics(None, trained["cq"], None, {"novel_scenes": test}, cq_progress_path=trained["cq"])
+    entry = report["splits"]["novel_scenes"]
+    assert entry["cq_progress"]["n"] == int((test.feasible == 1).sum())
+    assert entry["cq"]["spearman"] > 0.5 and entry["cq_progress"]["spearman"] < -0.5
+    assert set(report["critics"]) == {"cq", "cq_progress"}
+    with pytest.raises(ValueError, match="expected a quality critic"):
+        evaluate_critics(None, None, None, {"novel_scenes": test}, cq_progress_path=trained["cf"])

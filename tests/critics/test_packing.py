@@ -152,3 +152,46 @@ def test_dataset_packs_the_rows_of_a_state(minilm):
     assert sum(len(x) for x in ds["labels"]) == len(df)
     np.testing.assert_allclose(np.concatenate(ds["weights"]), w, rtol=1e-6)  # rows stay in order within a state
     np.testing.assert_array_equal(np.concatenate(ds["labels"]), df["feasible"].to_numpy(np.float32))
+
+
+def test_pairwise_rank_loss_orders_within_a_pack_only():
+    from pipeline.critics.model import RANK_SCALE, pairwise_rank_loss
+
+    logits = torch.tensor([0.5, 0.1, -0.2, 0.9])
+    labels = torch.tensor([1.0, 0.0, 0.0, -1.0])
+    pack_of = torch.tensor([0, 0, 0, 1])  # the 4th row is alone in its pack: no pair with the others
+    want = np.mean([np.log1p(np.exp(-RANK_SCALE * d)) for d in (0.5 - 0.1, 0.5 + 0.2)])
+    assert pairwise_rank_loss(logits, labels, pack_of).item() == pytest.approx(want, rel=1e-5)
+    # the same two pairs, the second weighted 3x: rows 0 and 2 weigh 1 and 3
+    weighted = pairwise_rank_loss(logits, labels, pack_of, torch.tensor([1.0, 1.0, 3.0, 1.0])).item()
+    assert weighted == pytest.approx(
+        (np.log1p(np.exp(-RANK_SCALE * 0.4)) + 3 * np.log1p(np.exp(-RANK_SCALE * 0.7))) / 4, rel=1e-5
+    )
+    # a wrong order costs more than a right one; tied labels cost nothing
+    swapped = pairwise_rank_loss(torch.tensor([0.1, 0.5, -0.2, 0.9]), labels, pack_of).item()
+    assert swapped > want
+    assert pairwise_rank_loss(logits, torch.zeros(4), pack_of).item() == 0.0
+
+
+def test_rank_weight_adds_the_ranking_term_to_the_regression_loss(minilm, texts):
+    from pipeline.critics.model import labels_for, pairwise_rank_loss
+
+    tok, model = minilm
+    model.kind = "quality"
+    try:
+        df = synthetic_frame(6, seed=3)
+        labels = labels_for(df, "quality")
+        packs = encode(tok, texts, MAX_LENGTH)
+        for p in packs:
+            p["labels"] = [float(labels[i]) for i in p["rows"]]
+        batch = collate_packs(packs, tok.pad_token_id)
+        pack_of = torch.tensor([k for k, p in enumerate(packs) for _ in p["rows"]])
+        with torch.no_grad():
+            plain = model(**batch)
+            model.rank_weight = 0.5
+            ranked = model(**batch)["loss"].item()
+            rank = pairwise_rank_loss(plain["logits"], batch["labels"], pack_of).item()
+        assert rank > 0
+        assert ranked == pytest.approx(plain["loss"].item() + 0.5 * rank, abs=1e-5)
+    finally:
+        model.kind, model.rank_weight = "feasibility", 0.0
