@@ -94,3 +94,13 @@ def test_a_verb_the_object_does_not_afford_a_put_of_what_is_not_held_and_full_ha
     full = replace(obs, holding=(("plate", 5), ("cup", 7)))
     assert candidate_now(full, "open cupboard(127)") == "cupboard(127)[open,near]; hands full"
     assert candidate_now(obs, "open cupboard(127)") == "cupboard(127)[open,near]"  # one hand is free
+
+
+def test_goal_check_flag_follows_the_goal():
+    from pipeline.text import with_goal_check
+
+    state = "goal: turn on the tv(5) | rooms: den(1) | room: den(1) | holding: nothing | see: tv(5)[{}] | history: none"
+    on, off = (state.format(s) + " || action: done" for s in ("on", "off"))
+    assert with_goal_check(on).startswith("goal: turn on the tv(5) (goal check: all seen) | rooms: den(1)")
+    assert "(goal check: not all seen) | rooms" in with_goal_check(off)
+    assert with_goal_check(on).endswith(" || action: done")

@@ -11,8 +11,13 @@ Per split (validation and each test split's synthesized rows):
           between labels and scores inside the state, a state with constant scores counting 0
           (`states_spearman` of them);
         `spearman`: global Spearman over all rows, `spearman_actions` without the stop-signal rows; `mse`;
-        `mean_by_kind`: per `kind` (expert, suboptimal, ...) the mean score, the mean label and n
+        `mean_by_kind`: per `kind` (expert, suboptimal, ...) the mean score, the mean label and n;
+        `stop_auroc`: over the stop-signal rows, AUROC of the score for a final stop (the expert's, where the
+          goal holds) against a premature one: can C_Q judge a stop at all (0.5: it cannot)
   DGAP  the same on every row (its single score covers both)
+Per split, `stop_rows` is a critic-free reference for `stop_auroc`: how often a rule that checks every goal
+clause against the text's `see:` list (`observed_goal_holds`) tells the final stops from the premature ones,
+i.e. how much of that contrast the critic's input shows.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ from pipeline.critics.metric_modules import feasibility_metrics, load_metric, re
 from pipeline.critics.model import check_frame
 from pipeline.critics.scorer import load_critic
 from pipeline.tasks.replay import DONE
-from pipeline.text import ACTION_SEP, NOW_SEP
+from pipeline.text import ACTION_SEP, NOW_SEP, observed_goal_holds
 
 # Target from issue 5: C_F accuracy >= 0.97 on Novel Scenes and Novel Tasks, C_Q Spearman >= 0.8.
 TARGETS = {"cf_accuracy": 0.97, "cq_spearman": 0.8}
@@ -87,6 +92,33 @@ def _is_stop(df: pd.DataFrame) -> np.ndarray:
     return (df["text"].str.partition(ACTION_SEP)[2].str.partition(NOW_SEP)[0].str.strip() == DONE).to_numpy()
 
 
+def stop_auroc(df: pd.DataFrame, scores: np.ndarray) -> tuple[float | None, int]:
+    """AUROC of `scores` for the final stop rows (kind expert) against the premature ones, and the stop rows'
+    count; None without both kinds."""
+    from sklearn.metrics import roc_auc_score
+
+    stop = _is_stop(df)
+    final = (df["kind"] == "expert").to_numpy()[stop]
+    if final.all() or not final.any():
+        return None, int(stop.sum())
+    return float(roc_auc_score(final, scores[stop])), int(stop.sum())
+
+
+def stop_rule_reference(df: pd.DataFrame) -> dict:
+    """`observed_goal_holds` on the stop rows: its accuracy at telling final stops (kind expert) from premature."""
+    rows = df[_is_stop(df)]
+    if len(rows) == 0:
+        return {"n": 0, "final": 0, "observed_goal_rule_accuracy": None, "not_understood": 0}
+    read = [observed_goal_holds(t) for t in rows["text"]]
+    final = (rows["kind"] == "expert").to_numpy()
+    return {
+        "n": len(rows),
+        "final": int(final.sum()),
+        "observed_goal_rule_accuracy": float(np.mean([r is not None and r == bool(f) for r, f in zip(read, final)])),
+        "not_understood": sum(r is None for r in read),
+    }
+
+
 def spearman_within_state(df: pd.DataFrame, scores: np.ndarray, min_rows: int = 3) -> tuple[float | None, int]:
     """Mean Spearman's rho between `score` and `scores` inside each state with >= min_rows rows and
     non-constant labels (a state with constant scores counts 0), and how many such states there are."""
@@ -136,6 +168,7 @@ def evaluate_regressor(critic, df: pd.DataFrame) -> dict:
     }
     res["spearman_within_state"], res["states_spearman"] = spearman_within_state(df, scores)
     res["mean_by_kind"] = mean_by_kind(df, scores)
+    res["stop_auroc"], res["stop_rows"] = stop_auroc(df, scores)
     return res
 
 
@@ -177,7 +210,11 @@ def evaluate_critics(
     }
     for split, df in data_by_split.items():
         check_frame(df, f"split {split!r}")
-        entry: dict = {"rows": int(len(df)), "feasible_rows": int((df["feasible"] == 1).sum())}
+        entry: dict = {
+            "rows": int(len(df)),
+            "feasible_rows": int((df["feasible"] == 1).sum()),
+            "stop_rows": stop_rule_reference(df),
+        }
         if "cf" in critics:
             entry["cf"] = evaluate_feasibility(critics["cf"], df, threshold)
         if "cq" in critics:

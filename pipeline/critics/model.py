@@ -42,7 +42,7 @@ import pandas as pd
 from pipeline.config import CriticTrainParams
 from pipeline.io import atomic_path
 from pipeline.reproducibility import reproducible_torch
-from pipeline.text import ACTION_SEP, CRITIC_RENDERING_VERSION
+from pipeline.text import ACTION_SEP, CRITIC_RENDERING_VERSION, with_goal_check
 
 # Spinning OpenMP threads on a busy 2-core machine slowed training ~10x (measured); passive waits cost
 # nothing when cores are free. Only effective if torch is not imported yet (pipeline.orchestration sets it too).
@@ -125,7 +125,9 @@ def check_positions(config, max_length: int, where: str) -> None:
         )
 
 
-def encode(tokenizer, texts: list[str], max_length: int, max_candidates: int = MAX_PACK_CANDIDATES) -> list[dict]:
+def encode(
+    tokenizer, texts: list[str], max_length: int, max_candidates: int = MAX_PACK_CANDIDATES, goal_check: bool = False
+) -> list[dict]:
     """Critic inputs as packed sequences, one state and up to `max_candidates` of its candidates each.
 
     Texts with the same state (everything before `ACTION_SEP`) share a pack, in first-seen order; a pack is
@@ -134,7 +136,10 @@ def encode(tokenizer, texts: list[str], max_length: int, max_candidates: int = M
     state and 1 for candidates. The state keeps its first `state_tokens(max_length)` tokens and a candidate
     its first `CANDIDATE_TOKENS - 1`, whatever its pack, so positions stay below `max_positions(max_length)`.
     A text without the separator is a pack alone whose state tokens (up to max_length - 2) are pooled. Each
-    pack is a dict of lists (`PACK_KEYS`) plus `rows`: the indices in `texts` of its candidates, in order."""
+    pack is a dict of lists (`PACK_KEYS`) plus `rows`: the indices in `texts` of its candidates, in order.
+    `goal_check`: each text first gets `pipeline.text.with_goal_check`'s flag (critics trained with it)."""
+    if goal_check:
+        texts = [with_goal_check(t) for t in texts]
     budget, state_budget = CANDIDATE_TOKENS, state_tokens(max_length)
     parts = [split_state_action(t) for t in texts]
     states = list(dict.fromkeys(s for s, _ in parts))
@@ -389,13 +394,20 @@ def row_weights(df: pd.DataFrame, kind: str, balance: str) -> np.ndarray | None:
     return (w / w.mean()).astype(np.float32)
 
 
-def _dataset(df: pd.DataFrame, kind: str, tokenizer, max_length: int, weights: np.ndarray | None = None):
+def _dataset(
+    df: pd.DataFrame,
+    kind: str,
+    tokenizer,
+    max_length: int,
+    weights: np.ndarray | None = None,
+    goal_check: bool = False,
+):
     """One example per pack (`encode`): the rows of one state together, with their labels (and weights)."""
     from datasets import Dataset
 
     labels = labels_for(df, kind)
     examples = []
-    for pack in encode(tokenizer, df["text"].tolist(), max_length):
+    for pack in encode(tokenizer, df["text"].tolist(), max_length, goal_check=goal_check):
         ex = {k: pack[k] for k in PACK_KEYS}
         ex["labels"] = [float(labels[i]) for i in pack["rows"]]
         if weights is not None:
@@ -537,8 +549,10 @@ def _train_critic(
     tokenizer, model = load_backbone(params, kind)
     check_positions(model.encoder.config, params.max_length, f"{kind} critic backbone {params.backbone!r}")
     # validation is weighted alike, so the kept checkpoint is the best on the balanced loss
-    train_ds = _dataset(train, kind, tokenizer, params.max_length, row_weights(train, kind, params.class_balance))
-    val_ds = _dataset(val, kind, tokenizer, params.max_length, row_weights(val, kind, params.class_balance))
+    train_ds, val_ds = (
+        _dataset(d, kind, tokenizer, params.max_length, row_weights(d, kind, params.class_balance), params.goal_check)
+        for d in (train, val)
+    )
 
     out_dir = Path(out_dir)
     with atomic_path(out_dir) as tmp:
@@ -608,6 +622,7 @@ def _train_critic(
             "backbone": params.backbone,
             "num_layers": int(model.encoder.config.num_hidden_layers),
             "max_length": params.max_length,
+            "goal_check": params.goal_check,
             "label_center": center,
             "label_scale": scale,
             "train_rows": len(train),

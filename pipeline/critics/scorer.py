@@ -171,7 +171,13 @@ class _Critic:
         import torch
 
         out = np.empty(len(texts), dtype=np.float64)
-        packs = encode(self.tokenizer, texts, self.max_length, min(MAX_PACK_CANDIDATES, self.batch_size))
+        packs = encode(
+            self.tokenizer,
+            texts,
+            self.max_length,
+            min(MAX_PACK_CANDIDATES, self.batch_size),
+            goal_check=bool(self.meta.get("goal_check", False)),
+        )
         packs.sort(key=lambda p: len(p["input_ids"]))  # similar lengths per batch: little padding
         batches: list[list[dict]] = []
         n = 0

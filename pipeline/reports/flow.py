@@ -13,9 +13,9 @@ from pipeline.records import read_not_run, read_records_dir
 from pipeline.reports.expert_agreement import DEFINITIONS as AGREEMENT_DEFINITIONS
 from pipeline.reports.expert_agreement import expert_agreement
 from pipeline.reports.planner import DEFINITIONS, planner_metrics
-from pipeline.tasks.splits import load_splits
 from pipeline.reports.plots import plot_sr_by_method, plot_sr_vs_tau
 from pipeline.reports.tables import failures_table, pooled_records, sr_counts, summarize, summary_frame, write_tables
+from pipeline.tasks.splits import load_splits
 
 
 def collect(records_dirs: list[str]) -> dict[tuple[str, str], list[dict]]:

@@ -131,3 +131,53 @@ def test_each_split_is_scored_alone(tmp_path_factory):
         for key in ("mse", "spearman", "expert_top1", "spearman_within_state"):
             assert got[key] == pytest.approx(alone[key], abs=1e-6), (split, key)  # float32 batching noise
     assert report["splits"]["validation"]["cq"]["n"] != report["splits"]["novel_tasks"]["cq"]["n"]
+
+
+def _state(goal: str, see: str) -> str:
+    return f"goal: {goal} | rooms: kitchen(1) | room: kitchen(1) | holding: nothing | see: {see} | history: none"
+
+
+GOAL = "put 2 bowl on the kitchen_counter(123), turn on the dishwasher(129)"
+BOTH_BOWLS = "bowl(312)[on kitchen_counter(123),grabbable] bowl(313)[on kitchen_counter(123),grabbable]"
+
+
+@pytest.mark.parametrize(
+    "see, holds",
+    [
+        (f"{BOTH_BOWLS} dishwasher(129)[closed,on,near]", True),
+        (f"{BOTH_BOWLS} dishwasher(129)[closed,off,near]", False),  # the state clause fails
+        ("bowl(312)[on kitchen_counter(123)] bowl(313)[grabbable] dishwasher(129)[on]", False),  # 1 of 2 bowls
+        ("bowl(312)[on kitchen_counter(124)] bowl(313)[on kitchen_counter(123)] dishwasher(129)[on]", False),
+        (BOTH_BOWLS, False),  # the dishwasher is out of view
+    ],
+)
+def test_observed_goal_holds_reads_the_goal_against_the_seen_list(see, holds):
+    from pipeline.text import observed_goal_holds
+
+    assert observed_goal_holds(_state(GOAL, see) + " || action: done") is holds
+
+
+def test_observed_goal_holds_does_not_guess_an_unknown_clause():
+    from pipeline.text import observed_goal_holds
+
+    assert observed_goal_holds(_state("make the bed(3)", "bed(3)[made]")) is None
+
+
+def test_stop_auroc_and_the_rule_reference():
+    from pipeline.critics.evaluation import stop_auroc, stop_rule_reference
+
+    final = _state(GOAL, f"{BOTH_BOWLS} dishwasher(129)[on]")
+    early = _state(GOAL, "dishwasher(129)[off]")
+    df = pd.DataFrame(
+        {
+            "text": [f"{final} || action: done", f"{early} || action: done", f"{early} || action: walk bowl(312)"],
+            "kind": ["expert", "suboptimal", "expert"],
+            "action": ["done", "done", "walk bowl(312)"],
+            "score": [10.0, 4.0, 10.0],
+            "feasible": 1,
+        }
+    )
+    assert stop_auroc(df, np.array([9.0, 2.0, 0.0])) == (1.0, 2)  # the action row is no stop row
+    assert stop_auroc(df, np.array([5.0, 5.0, 9.0])) == (0.5, 2)  # a constant stop score cannot judge
+    assert stop_auroc(df.iloc[[0, 2]], np.array([9.0, 1.0])) == (None, 1)
+    assert stop_rule_reference(df) == {"n": 2, "final": 1, "observed_goal_rule_accuracy": 1.0, "not_understood": 0}
