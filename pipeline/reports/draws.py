@@ -46,11 +46,13 @@ def _counts(path: Path) -> dict[tuple[str, str], tuple[int, int]]:
 def compare_draws(
     dir_a: str | Path, dir_b: str | Path, tables: tuple[str, ...] = ("table2", "table3")
 ) -> list[CellPair]:
-    """Every (table, method, split) cell present in both draws' `<table>.csv`, with Fisher's p and Holm's."""
-    pairs = []
+    """Every (method, split) cell present in both draws' `<table>.csv`, with Fisher's p and Holm's; a method in
+    several tables (DDCG heads Table 3 too) is compared once, under the first."""
+    pairs, seen = [], set()
     for table in tables:
         a, b = _counts(Path(dir_a) / f"{table}.csv"), _counts(Path(dir_b) / f"{table}.csv")
-        for key in [k for k in a if k in b]:
+        for key in [k for k in a if k in b and k not in seen]:
+            seen.add(key)
             (ka, na), (kb, nb) = a[key], b[key]
             p = float(fisher_exact([[ka, na - ka], [kb, nb - kb]]).pvalue)
             pairs.append(CellPair(table, key[0], key[1], ka, na, kb, nb, p))

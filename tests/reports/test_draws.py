@@ -30,6 +30,11 @@ def test_a_cell_that_moved_between_draws_is_flagged_and_a_stable_one_is_not(tmp_
     text = markdown(pairs, "seed 1", "seed 2")
     assert "| table2 | ddcg | pooled | 17.0 (17/100) [10.9, 25.5] | 45.0 (45/100)" in text
     assert "after Holm: 2 of 4: ddcg in_distribution, ddcg pooled" in text
+    _table(a / "table3.csv", {"ddcg": (17, 100), "ddcg_no_cq": (15, 100)})
+    _table(b / "table3.csv", {"ddcg": (45, 100), "ddcg_no_cq": (14, 100)})
+    both = compare_draws(a, b)
+    assert [(c.table, c.method) for c in both].count(("table3", "ddcg")) == 0  # DDCG once, under Table 2
+    assert len(both) == 6
 
 
 def test_a_file_that_is_not_a_generated_table_is_named(tmp_path):
