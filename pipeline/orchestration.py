@@ -7,8 +7,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
 
 # Prefect reads these at import: no telemetry, a patient ephemeral server, no result persistence
@@ -34,24 +33,6 @@ from pipeline.provenance import environment  # noqa: E402
 
 TIMINGS_DIR = Path("reports/timings")
 ENVIRONMENTS_DIR = Path("reports/environment")
-
-
-@contextmanager
-def api_for_workers() -> Iterator[str]:
-    """One Prefect API server for a flow and the processes of its task runner (Prefect hands the workers the
-    settings' PREFECT_API_URL). Without a URL each worker starts an ephemeral server of its own; two once
-    picked the same port here, and a worker then hung for good flushing its events. A URL already set is kept."""
-    url = os.environ.get("PREFECT_API_URL")
-    if url:
-        yield url
-        return
-    from prefect.server.api.server import SubprocessASGIServer
-    from prefect.settings import PREFECT_API_URL, temporary_settings
-
-    server = SubprocessASGIServer()  # the ephemeral server Prefect itself would start (one per process)
-    server.start()
-    with temporary_settings(updates={PREFECT_API_URL: server.api_url}):
-        yield server.api_url
 
 
 def run_stage(name: str, body: Callable[[Params], dict | None], params_path: str = "params.yaml") -> None:

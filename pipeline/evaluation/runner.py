@@ -16,13 +16,10 @@ from __future__ import annotations
 
 import hashlib
 import json
-from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from pipeline.orchestration import api_for_workers  # first: it sets Prefect's environment before Prefect is imported
-
-from prefect import flow, task  # noqa: E402
+from prefect import flow, task
 from prefect.futures import as_completed
 from prefect.task_runners import ProcessPoolTaskRunner, ThreadPoolTaskRunner
 from tqdm import tqdm
@@ -250,12 +247,10 @@ def run_jobs(
     elif pending:
         pending_file = records_dir / ".pending.json"
         pending_file.write_text(json.dumps(pending))
-        shared = api_for_workers() if task_runner == "processes" else nullcontext()
         try:
-            with shared:
-                fan_out.with_options(task_runner=runner)(
-                    spec, str(pending_file), {f"{m}/{s}": str(p) for (m, s), p in paths.items()}, key
-                )
+            fan_out.with_options(task_runner=runner)(
+                spec, str(pending_file), {f"{m}/{s}": str(p) for (m, s), p in paths.items()}, key
+            )
         finally:
             pending_file.unlink(missing_ok=True)
     for (method, split), path in paths.items():

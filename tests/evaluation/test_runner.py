@@ -1,10 +1,7 @@
 """The evaluation runner: records per episode, resume after a kill, same records on rerun."""
 
 import json
-import os
 
-
-from prefect import flow, task
 
 from pipeline.agents.base import TIME_FIELDS
 from pipeline.evaluation import runner
@@ -154,29 +151,3 @@ def test_every_ablation_runs_through_the_runner(tmp_path, episodes, fake_compone
         recs = read_records(path)
         assert [r["method"] for r in recs] == [method] * 3 and all(r["success"] for r in recs), method
         assert all(r["agent_errors"] == 0 for r in recs)
-
-
-@task
-def _api_url_in_worker(i: int) -> str | None:
-    return os.environ.get("PREFECT_API_URL")
-
-
-@flow(persist_result=False)
-def _two_workers() -> list[str | None]:
-    return [f.result() for f in [_api_url_in_worker.submit(i) for i in range(2)]]
-
-
-def test_process_pool_workers_use_the_flows_api_server(monkeypatch):
-    """Each worker of the process pool talks to the flow's server instead of starting one of its own."""
-    from prefect.task_runners import ProcessPoolTaskRunner
-
-    from pipeline.orchestration import api_for_workers
-
-    monkeypatch.delenv("PREFECT_API_URL", raising=False)
-    with api_for_workers() as url:
-        assert url.startswith("http://127.0.0.1:") and url.endswith("/api")
-        seen = _two_workers.with_options(task_runner=ProcessPoolTaskRunner(max_workers=2))()
-    assert seen == [url, url]
-    monkeypatch.setenv("PREFECT_API_URL", "http://127.0.0.1:4200/api")  # a server of the user's own is kept
-    with api_for_workers() as url:
-        assert url == "http://127.0.0.1:4200/api"
