@@ -50,6 +50,7 @@ planner:
     max_length: 512  # above the longest training prompt (490 tokens with the whole history), so the goal is not cut
     epochs: 12.0
     batch_size: 16
+    batches_by_length: true
     learning_rate: 0.002
     dropout: 0.0
     seed: 0
@@ -57,7 +58,7 @@ planner:
     history_shown:  # empty: the whole history
     visited_rooms: true
     dagger:
-      rounds: 1
+      rounds: 0
       episodes_per_round: 200
       epochs: 2.0
       validation_episodes: 40

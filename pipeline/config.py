@@ -101,6 +101,7 @@ class LocalPlannerParams(Section):
     max_length: int = Field(ge=32)
     epochs: float = Field(gt=0)
     batch_size: int = Field(ge=1)
+    batches_by_length: bool  # batches of prompts of about one length (less padding); false: random batches
     learning_rate: float = Field(gt=0)
     dropout: float = Field(ge=0.0, lt=1.0)
     seed: int

@@ -158,9 +158,15 @@ def run_episodes(spec: EvalSpec, method: str, rows: list[dict], key: str = "") -
     return out
 
 
+def run_methods(spec: EvalSpec, methods: list[str], rows: list[dict], key: str = "") -> list[tuple[str, list[dict]]]:
+    """The same episodes for each method in turn, in one process: where two methods reach the same state,
+    the planner's and critics' caches answer the second."""
+    return [(method, run_episodes(spec, method, rows, key)) for method in methods]
+
+
 @task(name="run-episodes", retries=0, persist_result=False)
-def run_episodes_task(spec: EvalSpec, method: str, rows: list[dict], key: str) -> list[dict]:
-    return run_episodes(spec, method, rows, key)
+def run_methods_task(spec: EvalSpec, methods: list[str], rows: list[dict], key: str) -> list[tuple[str, list[dict]]]:
+    return run_methods(spec, methods, rows, key)
 
 
 def _finalise(path: Path, rows: list[dict], key: str) -> int:
@@ -184,14 +190,33 @@ def _finalise(path: Path, rows: list[dict], key: str) -> int:
 def fan_out(spec: EvalSpec, pending_file: str, paths: dict[str, str], key: str) -> None:
     # the episodes travel in a file: flow parameters go to the Prefect API, which refuses large ones (HTTP 422)
     pending = json.loads(Path(pending_file).read_text())
-    bar = tqdm(total=sum(len(rows) for _, _, rows in pending), desc="episodes", mininterval=5)
-    futures = {run_episodes_task.submit(spec, m, rows, key): (m, s) for m, s, rows in pending}
+    bar = tqdm(total=_runs(pending), desc="episodes", mininterval=5)
+    futures = {run_methods_task.submit(spec, ms, rows, key): s for ms, s, rows in pending}
     for fut in as_completed(list(futures)):
-        m, s = futures[fut]
-        recs = fut.result()
-        append_records(Path(paths[f"{m}/{s}"]), recs)
-        bar.update(len(recs))
+        s = futures[fut]
+        for m, recs in fut.result():
+            append_records(Path(paths[f"{m}/{s}"]), recs)
+            bar.update(len(recs))
     bar.close()
+
+
+def _runs(pending: list) -> int:
+    return sum(len(methods) * len(rows) for methods, _, rows in pending)
+
+
+def _chunks(todo: dict[str, dict[str, list[str]]], episodes: dict[str, list[dict]], chunk_size: int) -> list:
+    """(methods, split, rows) work units: up to chunk_size episodes of one split, each still to be run by
+    the same methods (all of them, unless a killed run left some done)."""
+    pending = []
+    for split, need in todo.items():
+        by_methods: dict[tuple[str, ...], list[dict]] = {}
+        for row in episodes[split]:
+            if row["episode_id"] in need:
+                by_methods.setdefault(tuple(need[row["episode_id"]]), []).append(row)
+        for methods, rows in by_methods.items():
+            for i in range(0, len(rows), chunk_size):
+                pending.append((list(methods), split, rows[i : i + chunk_size]))
+    return pending
 
 
 def make_task_runner(kind: str, workers: int, dask_address: str | None = None):
@@ -223,7 +248,8 @@ def run_jobs(
     """Evaluate each (method, split) job; returns the records file of each."""
     records_dir = Path(records_dir)
     key = run_key(spec)
-    paths, pending = {}, []
+    paths: dict[tuple[str, str], Path] = {}
+    todo: dict[str, dict[str, list[str]]] = {}  # split -> episode id -> methods still to run it
     for method, split in jobs:
         path = records_path(records_dir, method, split)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -234,15 +260,17 @@ def run_jobs(
                 f"{path}: {dropped} records of another run (models, params or episodes changed) dropped; redoing them"
             )
         done = {r["episode_id"] for r in read_records(path)}
-        todo = [r for r in episodes[split] if r["episode_id"] not in done]
-        for i in range(0, len(todo), chunk_size):
-            pending.append((method, split, todo[i : i + chunk_size]))
+        for r in episodes[split]:
+            if r["episode_id"] not in done:
+                todo.setdefault(split, {}).setdefault(r["episode_id"], []).append(method)
+    pending = _chunks(todo, episodes, chunk_size)
     runner = make_task_runner(task_runner, workers, dask_address)
     if runner is None:
-        bar = tqdm(total=sum(len(rows) for _, _, rows in pending), desc="episodes", mininterval=5)
-        for method, split, rows in pending:
-            append_records(paths[(method, split)], run_episodes(spec, method, rows, key))
-            bar.update(len(rows))
+        bar = tqdm(total=_runs(pending), desc="episodes", mininterval=5)
+        for methods, split, rows in pending:
+            for method, recs in run_methods(spec, methods, rows, key):
+                append_records(paths[(method, split)], recs)
+                bar.update(len(recs))
         bar.close()
     elif pending:
         pending_file = records_dir / ".pending.json"

@@ -174,6 +174,7 @@ def _train_local_planner(
         output_dir=str(out_dir / "trainer"),
         per_device_train_batch_size=params.batch_size,
         per_device_eval_batch_size=params.batch_size,
+        train_sampling_strategy="group_by_length" if params.batches_by_length else "random",
         learning_rate=params.learning_rate,
         num_train_epochs=epochs,
         warmup_steps=0.05,
@@ -370,9 +371,14 @@ class LocalPlanner:
         limit = self.model.config.n_positions - self.max_new_tokens
         ids = ids[:, -limit:]
         with torch.no_grad():
+            # generate() would run the prompt once per beam; run it once and give every beam its cache
+            # (the same candidates, 2.2x faster: scripts/bench_planner.py)
+            cache = self.model(ids[:, :-1], use_cache=True).cache
+            cache.batch_repeat_interleave(k)
             out = self.model.generate(
                 ids,
                 attention_mask=torch.ones_like(ids),
+                cache=cache,
                 max_new_tokens=self.max_new_tokens,
                 num_beams=k,
                 num_return_sequences=k,

@@ -40,6 +40,38 @@ def test_records_resume_and_determinism(tmp_path, episodes, fake_components):
     assert again == full[("ddcg", "test")]
 
 
+def test_one_work_unit_runs_the_same_episodes_for_every_method_still_to_run(tmp_path, episodes, monkeypatch):
+    """Methods share a process per chunk of episodes (so the planner's cache serves a state two methods reach);
+    a method that already finished some episodes is not asked to run them again."""
+    calls = []
+    monkeypatch.setattr(
+        runner,
+        "run_methods",
+        lambda spec, methods, rows, key: (
+            calls.append((list(methods), [r["episode_id"] for r in rows]))
+            or [
+                (
+                    m,
+                    [
+                        {"episode_id": r["episode_id"], "run_key": key, "episode_hash": runner.episode_hash(r)}
+                        for r in rows
+                    ],
+                )
+                for m in methods
+            ]
+        ),
+    )
+    done = tmp_path / "ddcg" / "test.jsonl"
+    done.parent.mkdir(parents=True)
+    row = episodes["test"][0]
+    done.write_text(
+        json.dumps({"episode_id": "ep-0", "run_key": runner.run_key(SPEC), "episode_hash": runner.episode_hash(row)})
+        + "\n"
+    )
+    run_jobs([("lid", "test"), ("ddcg", "test")], episodes, SPEC, tmp_path, chunk_size=2, task_runner="sequential")
+    assert calls == [(["lid"], ["ep-0"]), (["lid", "ddcg"], ["ep-1", "ep-2"])]
+
+
 def test_episode_seed_is_stable_and_distinct():
     assert episode_seed(0, "ddcg", "ep-1") == episode_seed(0, "ddcg", "ep-1")
     assert episode_seed(0, "ddcg", "ep-1") != episode_seed(0, "lid", "ep-1")
