@@ -50,7 +50,7 @@ planner:
     max_length: 512  # above the longest training prompt (490 tokens with the whole history), so the goal is not cut
     epochs: 12.0
     batch_size: 16
-    batches_by_length: true
+    batches_by_length: false
     learning_rate: 0.002
     dropout: 0.0
     seed: 0

@@ -1,10 +1,11 @@
 """How the evaluation scales with `evaluation.workers`, written to reports/eval_scaling.json.
 
-Runs one method on the same episodes once per worker count, each into a fresh records folder (so nothing is
-resumed), with the committed planner, critics and tuning, and reports episodes per minute and the speed-up
-over one worker. Not part of `dvc repro`: it reads the models and `reports/tuning.json` that the DAG made.
+Runs the methods on the same episodes once per worker count, each into a fresh records folder (so nothing is
+resumed), with the committed planner, critics and tuning, and reports episode runs (episodes x methods) per
+minute and the speed-up over one worker. Not part of `dvc repro`: it reads the models and `reports/tuning.json`
+that the DAG made.
 
-Usage: python scripts/bench_workers.py [--method ddcg] [--split validation] [--episodes 24] [--workers 1 2]"""
+Usage: python scripts/bench_workers.py [--methods ddcg] [--split validation] [--episodes 24] [--workers 1 2]"""
 
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ from pipeline.records import read_records  # noqa: E402
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--method", default="ddcg")
+    ap.add_argument("--methods", nargs="+", default=["ddcg"])
     ap.add_argument("--split", default="validation", help="a split of data/episodes (never a test split)")
     ap.add_argument("--episodes", type=int, default=24, help="episodes, evenly spaced through the split")
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
@@ -51,18 +52,20 @@ def main() -> None:
     for w in args.workers:
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            paths = run_jobs([(args.method, args.split)], rows, spec, tmp, task_runner="processes", workers=w)
+            jobs = [(m, args.split) for m in args.methods]
+            paths = run_jobs(jobs, rows, spec, tmp, task_runner="processes", workers=w)
             wall = time.perf_counter() - t0
-            n = len(read_records(paths[(args.method, args.split)]))
+            n = sum(len(read_records(paths[j])) for j in jobs)
         runs.append(
-            {"workers": w, "episodes": n, "wall_s": round(wall, 1), "episodes_per_min": round(60 * n / wall, 2)}
+            {"workers": w, "episode_runs": n, "wall_s": round(wall, 1), "episode_runs_per_min": round(60 * n / wall, 2)}
         )
         print(runs[-1])
-    base = runs[0]["episodes_per_min"]
+    base = runs[0]["episode_runs_per_min"]
     for r in runs:
-        r["speedup_vs_first"] = round(r["episodes_per_min"] / base, 2)
+        r["speedup_vs_first"] = round(r["episode_runs_per_min"] / base, 2)
     out = {
-        "method": args.method,
+        "methods": args.methods,
+        "episodes": len(rows[args.split]),
         "split": args.split,
         "cpu_count": os.cpu_count(),
         "torch_threads_per_worker": spec.torch_threads,

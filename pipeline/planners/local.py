@@ -366,19 +366,21 @@ class LocalPlanner:
         self.usage = PlannerUsage()
         self._beams = lru_cache(maxsize=4096)(self._beam_search)
 
-    def _beam_search(self, prompt: str, k: int, visible: frozenset[int]) -> tuple[tuple[str, float], ...]:
+    def _beam_search(
+        self, prompt: str, k: int, visible: frozenset[int], share_prompt: bool = True
+    ) -> tuple[tuple[str, float], ...]:
         ids = self.tokenizer(prompt, add_special_tokens=False, return_tensors="pt")["input_ids"]
         limit = self.model.config.n_positions - self.max_new_tokens
         ids = ids[:, -limit:]
         with torch.no_grad():
-            # generate() would run the prompt once per beam; run it once and give every beam its cache
-            # (the same candidates, 2.2x faster: scripts/bench_planner.py)
-            cache = self.model(ids[:, :-1], use_cache=True).cache
-            cache.batch_repeat_interleave(k)
+            shared = {}
+            if share_prompt:  # generate() alone runs the prompt once per beam: run it once, give each beam its cache
+                shared["cache"] = self.model(ids[:, :-1], use_cache=True).cache
+                shared["cache"].batch_repeat_interleave(k)
             out = self.model.generate(
                 ids,
                 attention_mask=torch.ones_like(ids),
-                cache=cache,
+                **shared,
                 max_new_tokens=self.max_new_tokens,
                 num_beams=k,
                 num_return_sequences=k,

@@ -95,44 +95,19 @@ def test_trained_policy_imitates_and_returns_ranked_candidates(trained):
 def test_beams_reuse_one_pass_over_the_prompt(trained):
     """The prompt runs through the model once and every beam starts from its cache: the beams are those of
     transformers' plain beam search, which runs the prompt once per beam."""
-    import torch
-    from transformers import LogitsProcessorList
-
-    from pipeline.planners.local import GroundedActionLogitsProcessor, policy_prompt
+    from pipeline.planners.local import policy_prompt
     from pipeline.tasks.replay import expert_steps
 
     out, _, episodes = trained
-    planner = LocalPlanner(out)
-    tok, k, checked = planner.tokenizer, 8, 0
+    planner, checked = LocalPlanner(out), 0
     for ep in episodes:
         for step in expert_steps(ep):
             ctx = PlannerContext(ep.goal, ep.goal_text, step.observation, step.history, [], ep.goal_classes())
             prompt, real = policy_prompt(ctx, planner.prompt_format)
-            visible = frozenset(real)
-            ids = tok(prompt, add_special_tokens=False, return_tensors="pt")["input_ids"]
-            ids = ids[:, -(planner.model.config.n_positions - planner.max_new_tokens) :]  # as the planner cuts it
-            with torch.no_grad():
-                plain = planner.model.generate(
-                    ids,
-                    attention_mask=torch.ones_like(ids),
-                    max_new_tokens=planner.max_new_tokens,
-                    num_beams=k,
-                    num_return_sequences=k,
-                    do_sample=False,
-                    length_penalty=0.0,
-                    early_stopping=True,
-                    output_scores=True,
-                    return_dict_in_generate=True,
-                    logits_processor=LogitsProcessorList(
-                        [GroundedActionLogitsProcessor(tok, ids.tolist(), ids.shape[1], [set(visible)])]
-                    ),
-                    eos_token_id=tok.eos_token_id,
-                    pad_token_id=tok.pad_token_id,
-                )
-            texts = [detokenize(tok.convert_ids_to_tokens(s[ids.shape[1] :].tolist())) for s in plain.sequences]
-            got = planner._beam_search(prompt, k, visible)
-            assert [t for t, _ in got] == texts
-            assert [s for _, s in got] == pytest.approx(plain.sequences_scores.tolist(), abs=1e-4)
+            shared = planner._beam_search(prompt, 8, frozenset(real))
+            plain = planner._beam_search(prompt, 8, frozenset(real), share_prompt=False)
+            assert [t for t, _ in shared] == [t for t, _ in plain]
+            assert [s for _, s in shared] == pytest.approx([s for _, s in plain], abs=1e-4)
             checked += 1
     assert checked >= 6
 
