@@ -17,9 +17,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.reports.draws import compare_draws, markdown  # noqa: E402
+from pipeline.stage_times import FRESH_DRAW_STAGES  # noqa: E402
 
 COPIED = ("table2.md", "table3.md", "table2.csv", "table3.csv", "eval_metrics.json")
-TIMED_STAGES = ("build_test_episodes", "synthesize_test", "evaluate_critics", "evaluate", "ablations", "report")
+TIMED_STAGES = FRESH_DRAW_STAGES
 
 
 def main() -> None:
