@@ -7,6 +7,8 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 os.environ.setdefault("DO_NOT_TRACK", "1")
+# as the stages wait for it (pipeline.orchestration): a loaded machine starts uvicorn slowly
+os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "180")
 # as pipeline.orchestration does for the stages: spinning OpenMP threads slow training many times over on a busy
 # machine (set before any test module imports torch)
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")

@@ -36,7 +36,7 @@ def test_tune_flow_searches_each_grid_in_turn(tmp_path, apartment1, monkeypatch)
     import json
 
     import pandas as pd
-    from prefect.testing.utilities import prefect_test_harness
+    from tests.prefect_harness import prefect_harness
 
     from pipeline.evaluation import runner
     from pipeline.evaluation.flow import tune_flow
@@ -70,7 +70,7 @@ def test_tune_flow_searches_each_grid_in_turn(tmp_path, apartment1, monkeypatch)
             )
         }
     )
-    with prefect_test_harness():
+    with prefect_harness():
         result = tune_flow(
             p,
             str(episodes),
@@ -115,7 +115,7 @@ def test_evaluate_skips_the_methods_the_local_policy_cannot_play(tmp_path, apart
     import json
 
     import pandas as pd
-    from prefect.testing.utilities import prefect_test_harness
+    from tests.prefect_harness import prefect_harness
 
     from pipeline.evaluation import runner
     from pipeline.evaluation.flow import evaluate_flow
@@ -139,7 +139,7 @@ def test_evaluate_skips_the_methods_the_local_policy_cannot_play(tmp_path, apart
             planner={"backend": {"type": backend}},
             evaluation={"task_runner": "sequential", "episodes_per_split": None, "tree_planner_plans": 1},
         )
-        with prefect_test_harness():
+        with prefect_harness():
             out = evaluate_flow(
                 p,
                 methods,

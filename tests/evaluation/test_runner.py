@@ -78,9 +78,9 @@ def test_episode_seed_is_stable_and_distinct():
 
 
 def test_threads_task_runner_through_prefect(tmp_path, episodes, fake_components):
-    from prefect.testing.utilities import prefect_test_harness
+    from tests.prefect_harness import prefect_harness
 
-    with prefect_test_harness():
+    with prefect_harness():
         paths = run_jobs([("lid", "test")], episodes, SPEC, tmp_path, task_runner="threads", workers=2, chunk_size=1)
     assert len(read_records(paths[("lid", "test")])) == 3
 
@@ -89,14 +89,14 @@ def test_dask_task_runner_on_a_local_cluster(tmp_path, episodes, fake_components
     """`evaluation.task_runner: dask` with `dask_address`: a cluster started here takes the episodes
     (in-process workers, so the fake planner patched into this process is the one they run)."""
     from distributed import LocalCluster
-    from prefect.testing.utilities import prefect_test_harness
+    from tests.prefect_harness import prefect_harness
 
     expected = read_records(
         run_jobs([("lid", "test")], episodes, SPEC, tmp_path / "seq", task_runner="sequential")[("lid", "test")]
     )
     with (
         LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster,
-        prefect_test_harness(),
+        prefect_harness(),
     ):
         paths = run_jobs(
             [("lid", "test")],
