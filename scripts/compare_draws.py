@@ -20,7 +20,6 @@ from pipeline.reports.draws import compare_draws, markdown  # noqa: E402
 from pipeline.stage_times import FRESH_DRAW_STAGES  # noqa: E402
 
 COPIED = ("table2.md", "table3.md", "table2.csv", "table3.csv", "eval_metrics.json")
-TIMED_STAGES = FRESH_DRAW_STAGES
 
 
 def main() -> None:
@@ -37,7 +36,7 @@ def main() -> None:
     (out / "timings").mkdir(parents=True, exist_ok=True)
     for f in COPIED:
         shutil.copy2(args.draw / f, out / f)
-    for stage in TIMED_STAGES:
+    for stage in FRESH_DRAW_STAGES:
         src = args.draw / "timings" / f"{stage}.json"
         if src.is_file():
             shutil.copy2(src, out / "timings" / src.name)
