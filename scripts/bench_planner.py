@@ -95,11 +95,13 @@ def measure(model: str, args, ctxs, splits: dict[str, Path]) -> dict:
             rate(lambda cs: [pb.propose_batch(cs[i : i + 16]) for i in range(0, len(cs), 16)], ctxs), 1
         ),
     }
-    # the 8 beams a DDCG step asks for, with the prompt run once for all of them (the planner's way) or per beam
+    # the 8 beams a DDCG step asks for: the grammar's beam search (the planner's way) and transformers' generate
     searches = [(policy_prompt(c, p1.prompt_format)[0], frozenset(policy_prompt(c, p1.prompt_format)[1])) for c in ctxs]
-    for name, shared in (("beam8_shared_prompt_per_s", True), ("beam8_plain_per_s", False)):
-        out[name] = round(rate(lambda xs: [p1._beam_search(q, 8, v, shared) for q, v in xs], searches), 1)
-    out["shared_prompt_speedup"] = round(out["beam8_shared_prompt_per_s"] / out["beam8_plain_per_s"], 2)
+    for name, reference in (("beam8_grammar_per_s", False), ("beam8_generate_per_s", True)):
+        out[name] = round(rate(lambda xs: [p1._beam_search(q, 8, v, reference) for q, v in xs], searches), 1)
+    out["beam8_ms_per_call"] = round(1000 / out["beam8_grammar_per_s"], 1)
+    out["beam8_generate_ms_per_call"] = round(1000 / out["beam8_generate_per_s"], 1)
+    out["grammar_speedup"] = round(out["beam8_grammar_per_s"] / out["beam8_generate_per_s"], 2)
     out["next_action"] = {
         s: next_action_accuracy(fresh(), path, args.accuracy_episodes, tuple(args.widths)) for s, path in splits.items()
     }

@@ -203,7 +203,6 @@ def evaluate_critics(
                 "backbone": c.meta.get("backbone"),
                 "num_layers": c.meta.get("num_layers"),
                 "train_rows": c.meta.get("train_rows"),
-                "train_seconds": c.meta.get("train_seconds"),
             }
             for n, c in critics.items()
         },

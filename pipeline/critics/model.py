@@ -641,8 +641,6 @@ def _train_critic(
             "rows_per_pack": round(len(train) / max(1, len(train_ds)), 3),
             "loss_normalization": "sum over the batch's rows / (rows_per_pack x packs in the batch)",
             "packs_per_batch": train_batch,
-            "train_seconds": round(train_seconds, 1),
-            "train_examples_per_s": round(len(train) * params.epochs / max(train_seconds, 1e-9), 2),
             "best_checkpoint_step": _best_step(trainer),
             "total_steps": total_steps,
             "val_metrics": val_metrics,
@@ -651,7 +649,12 @@ def _train_critic(
             "params": params.model_dump(),
         }
         (tmp / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
-    return meta
+    # run facts stay out of the checkpoint, whose bytes DVC hashes: a retrain to the same weights reruns nothing
+    return {
+        **meta,
+        "train_seconds": round(train_seconds, 1),
+        "train_examples_per_s": round(len(train) * params.epochs / max(train_seconds, 1e-9), 2),
+    }
 
 
 def _best_eval(trainer) -> dict:

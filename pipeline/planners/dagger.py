@@ -182,9 +182,13 @@ def train_with_dagger(
     shutil.copytree(work / f"round{best['round']}", out_dir)
     shutil.rmtree(work, ignore_errors=True)
     meta = json.loads((out_dir / "planner_meta.json").read_text())
-    meta["dagger"] = {"rounds": rounds, "kept_round": best["round"], "selected_by": "validation SR, then goal progress"}
+    meta["dagger"] = {
+        "rounds": [{k: v for k, v in r.items() if k != "train_seconds"} for r in rounds],
+        "kept_round": best["round"],
+        "selected_by": "validation SR, then goal progress",
+    }
     (out_dir / "planner_meta.json").write_text(json.dumps(meta, indent=2) + "\n")
-    return meta
+    return {**meta, "dagger": {**meta["dagger"], "rounds": rounds}}
 
 
 def own_state_metrics(planner, episodes: list[Episode], step_limit, seed: int = 0) -> dict:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import random
 import re
 import time
 from dataclasses import dataclass
@@ -27,6 +28,7 @@ from transformers import GPT2Config, GPT2LMHeadModel, LogitsProcessor, LogitsPro
 from pipeline.env.actions import ARITY, Action
 from pipeline.env.parser import ActionParseError, extract_action, parse_action
 from pipeline.planners.base import Candidate, PlannerContext, PlannerUsage
+from pipeline.planners.beam import GrammarTable, grounded_beam_search
 from pipeline.reproducibility import reproducible_torch
 from pipeline.text import HISTORY_SHOWN, RENDERING_VERSION, check_rendering, render_state, render_visited, short_action
 
@@ -128,8 +130,8 @@ def _encode(tokenizer, ex: TrainExample, max_length: int) -> dict:
     return {"input_ids": ids, "labels": [-100] * len(p) + t}
 
 
-def _collate(batch, pad_id):
-    n = max(len(b["input_ids"]) for b in batch)
+def _collate(batch, pad_id, multiple: int = 1):
+    n = -(-max(len(b["input_ids"]) for b in batch) // multiple) * multiple
     ids = torch.full((len(batch), n), pad_id)
     labels = torch.full((len(batch), n), -100)
     mask = torch.zeros((len(batch), n), dtype=torch.long)
@@ -137,6 +139,50 @@ def _collate(batch, pad_id):
         k = len(b["input_ids"])
         ids[i, :k], labels[i, :k], mask[i, :k] = torch.tensor(b["input_ids"]), torch.tensor(b["labels"]), 1
     return {"input_ids": ids, "labels": labels, "attention_mask": mask}
+
+
+def length_bucket_batches(lengths: list[int], batch_size: int, seed: int, pool_batches: int = 8) -> list[list[int]]:
+    """Batches of examples of about one length, in random order: shuffle, cut into pools of `pool_batches`
+    batches, sort each pool by length and cut it into batches, then shuffle the batches. Every batch is full
+    but the last one."""
+    rng = random.Random(seed)
+    order = rng.sample(range(len(lengths)), len(lengths))
+    pool = pool_batches * batch_size
+    batches = []
+    for start in range(0, len(order), pool):
+        chunk = sorted(order[start : start + pool], key=lambda i: lengths[i])
+        batches += [chunk[k : k + batch_size] for k in range(0, len(chunk), batch_size)]
+    partial = [b for b in batches if len(b) < batch_size]
+    full = [b for b in batches if len(b) == batch_size]
+    rng.shuffle(full)
+    return full + partial
+
+
+class LengthBucketSampler(torch.utils.data.Sampler):
+    """`length_bucket_batches` as a flat index order for a DataLoader of `batch_size`: a new draw each epoch."""
+
+    def __init__(self, lengths: list[int], batch_size: int, seed: int):
+        self.lengths, self.batch_size, self.seed, self.epoch = lengths, batch_size, seed, 0
+
+    def __len__(self) -> int:
+        return len(self.lengths)
+
+    def __iter__(self):
+        batches = length_bucket_batches(self.lengths, self.batch_size, self.seed + self.epoch)
+        self.epoch += 1
+        return iter([i for b in batches for i in b])
+
+
+def target_loss(model, batch: dict) -> torch.Tensor:
+    """Mean cross-entropy of the target tokens, with the output layer computed only where a target token is
+    predicted (the prompt's positions have no loss, and its vocabulary-wide output layer is most of the step)."""
+    hidden = model.transformer(
+        input_ids=batch["input_ids"], attention_mask=batch["attention_mask"], use_cache=False
+    ).last_hidden_state
+    labels = batch["labels"][:, 1:]
+    at = labels != -100
+    logits = model.lm_head(hidden[:, :-1][at]).float()
+    return torch.nn.functional.cross_entropy(logits, labels[at])
 
 
 def train_local_planner(
@@ -174,7 +220,7 @@ def _train_local_planner(
         output_dir=str(out_dir / "trainer"),
         per_device_train_batch_size=params.batch_size,
         per_device_eval_batch_size=params.batch_size,
-        train_sampling_strategy="group_by_length" if params.batches_by_length else "random",
+        train_sampling_strategy="random",
         learning_rate=params.learning_rate,
         num_train_epochs=epochs,
         warmup_steps=0.05,
@@ -188,8 +234,21 @@ def _train_local_planner(
         use_cpu=not torch.cuda.is_available(),
         dataloader_num_workers=0,
         disable_tqdm=False,
+        prediction_loss_only=True,  # evaluation needs the loss only, not the logits
     )
-    trainer = Trainer(
+
+    class TargetLossTrainer(Trainer):
+        def compute_loss(self, model, inputs, return_outputs=False, num_items_in_batch=None):
+            loss = target_loss(model, inputs)
+            return (loss, {"loss": loss}) if return_outputs else loss
+
+        def _get_train_sampler(self, train_dataset=None):
+            if not params.batches_by_length:
+                return super()._get_train_sampler(train_dataset)
+            lengths = [len(ids) for ids in (train_dataset or self.train_dataset)["input_ids"]]
+            return LengthBucketSampler(lengths, params.batch_size, params.seed)
+
+    trainer = TargetLossTrainer(
         model=model,
         args=args,
         train_dataset=train_ds,
@@ -211,7 +270,6 @@ def _train_local_planner(
         "val_examples": len(val),
         "epochs": epochs,
         "warm_start": init_from is not None,
-        "train_seconds": round(seconds, 1),
         "val_loss": round(val_loss, 4),
         "parameters": model.num_parameters(),
         "torch_threads": torch.get_num_threads(),
@@ -222,7 +280,8 @@ def _train_local_planner(
     import shutil
 
     shutil.rmtree(out_dir / "trainer", ignore_errors=True)
-    return meta
+    # the wall time is a fact of this run, not of the model: it stays out of the checkpoint, whose bytes DVC hashes
+    return {**meta, "train_seconds": round(seconds, 1)}
 
 
 def _gpt2_config(params, tokenizer) -> GPT2Config:
@@ -366,41 +425,43 @@ class LocalPlanner:
         self.usage = PlannerUsage()
         self._beams = lru_cache(maxsize=4096)(self._beam_search)
 
-    def _beam_search(
-        self, prompt: str, k: int, visible: frozenset[int], share_prompt: bool = True
-    ) -> tuple[tuple[str, float], ...]:
+    def _beam_search(self, prompt: str, k: int, visible: frozenset[int], reference: bool = False):
+        """The k beams of `prompt` as (text, summed log-prob), best first. `reference`: the same search by
+        transformers' `generate` (slower; kept to check `grounded_beam_search` against)."""
         ids = self.tokenizer(prompt, add_special_tokens=False, return_tensors="pt")["input_ids"]
-        limit = self.model.config.n_positions - self.max_new_tokens
-        ids = ids[:, -limit:]
+        ids = ids[:, -(self.model.config.n_positions - self.max_new_tokens) :]
+        grammar = GroundedActionLogitsProcessor(self.tokenizer, ids.tolist(), ids.shape[1], [set(visible)])
         with torch.no_grad():
-            shared = {}
-            if share_prompt:  # generate() alone runs the prompt once per beam: run it once, give each beam its cache
-                shared["cache"] = self.model(ids[:, :-1], use_cache=True).cache
-                shared["cache"].batch_repeat_interleave(k)
-            out = self.model.generate(
-                ids,
-                attention_mask=torch.ones_like(ids),
-                **shared,
-                max_new_tokens=self.max_new_tokens,
-                num_beams=k,
-                num_return_sequences=k,
-                do_sample=False,
-                length_penalty=0.0,
-                early_stopping=True,
-                output_scores=True,
-                return_dict_in_generate=True,
-                logits_processor=LogitsProcessorList(
-                    [GroundedActionLogitsProcessor(self.tokenizer, ids.tolist(), ids.shape[1], [set(visible)])]
-                ),
-                eos_token_id=self.tokenizer.eos_token_id,
-                pad_token_id=self.tokenizer.pad_token_id,
-            )
+            if reference:
+                beams = self._generate(ids, k, grammar)
+            else:
+                table = GrammarTable(grammar, grammar.objects[0], self.model.config.vocab_size)
+                beams = grounded_beam_search(
+                    self.model, ids, k, table, self.max_new_tokens, self.tokenizer.pad_token_id
+                )
+        return tuple((detokenize(self.tokenizer.convert_ids_to_tokens(seq)), score) for seq, score in beams)
+
+    def _generate(self, ids: torch.Tensor, k: int, grammar) -> list[tuple[list[int], float]]:
+        cache = self.model(ids[:, :-1], use_cache=True).cache  # the prompt once, each beam starts from its cache
+        cache.batch_repeat_interleave(k)
+        out = self.model.generate(
+            ids,
+            attention_mask=torch.ones_like(ids),
+            cache=cache,
+            max_new_tokens=self.max_new_tokens,
+            num_beams=k,
+            num_return_sequences=k,
+            do_sample=False,
+            length_penalty=0.0,
+            early_stopping=True,
+            output_scores=True,
+            return_dict_in_generate=True,
+            logits_processor=LogitsProcessorList([grammar]),
+            eos_token_id=self.tokenizer.eos_token_id,
+            pad_token_id=self.tokenizer.pad_token_id,
+        )
         n_in = ids.shape[1]
-        result = []
-        for seq, score in zip(out.sequences, out.sequences_scores):
-            text = detokenize(self.tokenizer.convert_ids_to_tokens(seq[n_in:].tolist()))
-            result.append((text, float(score)))
-        return tuple(result)
+        return [(seq[n_in:].tolist(), float(score)) for seq, score in zip(out.sequences, out.sequences_scores)]
 
     def propose(self, ctx: PlannerContext, n: int = 1) -> list[Candidate]:
         rejected = _rejected_actions(ctx)

@@ -40,7 +40,8 @@ def test_meta_records_rendering_and_training(trained):
         meta = json.loads((d / META_FILE).read_text())
         assert meta["kind"] == kind and meta["rendering_version"] == CRITIC_RENDERING_VERSION
         assert meta["max_length"] == 96 and meta["backbone"] == str(trained["backbone"])
-        assert meta["train_seconds"] > 0 and meta["val_metrics"]
+        assert meta["val_metrics"] and "train_seconds" not in meta  # a run fact: in the stage's report, not the model
+        assert trained["metas"][kind]["train_seconds"] > 0
         assert (d / "config.json").is_file() and (d / "tokenizer.json").is_file()
     train = trained["train"]
     assert trained["metas"]["feasibility"]["train_rows"] == len(train)

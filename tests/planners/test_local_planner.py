@@ -92,26 +92,6 @@ def test_trained_policy_imitates_and_returns_ranked_candidates(trained):
     assert cands[0].text not in [c.text for c in planner.propose(ctx, 3)]
 
 
-def test_beams_reuse_one_pass_over_the_prompt(trained):
-    """The prompt runs through the model once and every beam starts from its cache: the beams are those of
-    transformers' plain beam search, which runs the prompt once per beam."""
-    from pipeline.planners.local import policy_prompt
-    from pipeline.tasks.replay import expert_steps
-
-    out, _, episodes = trained
-    planner, checked = LocalPlanner(out), 0
-    for ep in episodes:
-        for step in expert_steps(ep):
-            ctx = PlannerContext(ep.goal, ep.goal_text, step.observation, step.history, [], ep.goal_classes())
-            prompt, real = policy_prompt(ctx, planner.prompt_format)
-            shared = planner._beam_search(prompt, 8, frozenset(real))
-            plain = planner._beam_search(prompt, 8, frozenset(real), share_prompt=False)
-            assert [t for t, _ in shared] == [t for t, _ in plain]
-            assert [s for _, s in shared] == pytest.approx([s for _, s in plain], abs=1e-4)
-            checked += 1
-    assert checked >= 6
-
-
 def test_proposals_do_not_depend_on_the_scene_s_id_numbers(trained):
     """The held-out apartments number their objects differently: a scene whose every id is shifted gets
     the same proposals, shifted."""

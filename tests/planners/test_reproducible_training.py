@@ -1,5 +1,6 @@
 """The same params give the same checkpoint bytes: a tiny planner trained in two fresh processes that differ
-in string hashing (PYTHONHASHSEED) and in torch's thread count at start comes out byte-identical."""
+in string hashing (PYTHONHASHSEED) and in torch's thread count at start comes out byte-identical, meta included,
+so DVC hashes the directory alike and a retrain to the same weights reruns nothing downstream."""
 
 import hashlib
 import os
@@ -26,12 +27,11 @@ train_local_planner(examples, examples[:4], params, sys.argv[1])
 def _train(out: Path, hash_seed: str, threads: int) -> dict[str, str]:
     env = {**os.environ, "PYTHONHASHSEED": hash_seed, "PYTHONPATH": str(REPO)}
     subprocess.run([sys.executable, "-c", TRAIN, str(out), str(threads)], cwd=REPO, env=env, check=True, timeout=300)
-    # planner_meta.json holds the wall time, so it differs by design
-    return {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in out.iterdir() if f.name != "planner_meta.json"}
+    return {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in out.iterdir()}
 
 
 def test_tiny_planner_trains_to_the_same_bytes_twice(tmp_path):
     a = _train(tmp_path / "a", "1", 1)
     b = _train(tmp_path / "b", "2", 2)
-    assert "model.safetensors" in a and "tokenizer.json" in a
+    assert {"model.safetensors", "tokenizer.json", "planner_meta.json"} <= set(a)
     assert a == b

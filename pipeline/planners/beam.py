@@ -1,0 +1,134 @@
+"""Beam search over the grounded action grammar, at the cost of the model's arithmetic.
+
+It makes the same choices as transformers' `generate(num_beams=k, num_return_sequences=k, length_penalty=0.0,
+early_stopping=True)` with `GroundedActionLogitsProcessor` (the same top-2k selection, the same finished-beam
+merge, the same stopping rule, tensor for tensor, so ties break alike), with three differences in how the work is
+done: the prompt is run once for all beams; the grammar's mask is one gather from a table of its states; and a
+token the grammar forces on every running beam (`(` after a name, `)` after an id) is fed to the model together
+with the token before it, so that it costs no model call of its own.
+"""
+
+from __future__ import annotations
+
+import torch
+
+NEG = -1.0e9  # transformers' "very large negative" for unused beams and finished ones
+
+
+class GrammarTable:
+    """`GroundedActionLogitsProcessor.allowed` for one prompt as rows of a mask table: each grammar state (first
+    token, end only, `(`, `)`, a name, the ids of each name) is one row of 0 / -inf over the vocabulary."""
+
+    def __init__(self, processor, objects: dict[int, list[int]], vocab_size: int):
+        self.p, self.objects = processor, objects
+        rows = [processor.first, [processor.eos], [processor.open], [processor.close], list(objects) or [processor.eos]]
+        self.name_row = {}
+        for name, ids in objects.items():
+            self.name_row[name] = len(rows)
+            rows.append(ids)
+        self.table = torch.full((len(rows), vocab_size), float("-inf"))
+        for r, allowed in enumerate(rows):
+            self.table[r, allowed] = 0.0
+        self.single = [allowed[0] if len(allowed) == 1 else None for allowed in rows]
+
+    def state(self, gen: list[int]) -> int:
+        """The row of the tokens allowed after `gen` (the same rule as the processor's `allowed`)."""
+        p = self.p
+        if not gen:
+            return 0
+        if gen[0] == p.done or gen[0] not in p.arity:
+            return 1
+        rest = gen[1:]
+        if rest and rest[-1] == p.eos:
+            return 1
+        k = len(rest) % 4
+        if k == 0:
+            return 1 if len(rest) // 4 >= p.arity[gen[0]] else 4
+        if k == 1:
+            return 2
+        if k == 2:
+            return self.name_row.get(rest[-2], 1)
+        return 3
+
+    def forced(self, state: int) -> int | None:
+        """The one token a state allows, unless it is the end (that beam finishes) or there is a choice."""
+        tok = self.single[state]
+        return None if tok is None or tok == self.p.eos else tok
+
+
+def grounded_beam_search(
+    model, prompt: torch.Tensor, k: int, grammar: GrammarTable, max_new_tokens: int, pad_id: int | None
+) -> list[tuple[list[int], float]]:
+    """The k finished beams for `prompt` (shape [1, P]), best first: (generated token ids, summed log-prob)."""
+    eos = grammar.p.eos
+    n_prompt = prompt.shape[1]
+    max_length = n_prompt + max_new_tokens
+    keep = 2 * k  # transformers keeps (1 + number of end tokens) x beams candidates per step
+    top_mask = torch.cat((torch.ones(k, dtype=torch.bool), torch.zeros(keep - k, dtype=torch.bool)))
+    fill = pad_id or eos  # as transformers fills unused positions
+    running = torch.full((k, max_length), fill, dtype=torch.int64)
+    running[:, :n_prompt] = prompt[0]
+    sequences = running.clone()
+    running_scores = torch.zeros(k)
+    running_scores[1:] = NEG
+    beam_scores = torch.full((k,), NEG)
+    finished = torch.zeros(k, dtype=torch.bool)
+    improvable = True
+
+    out = model(prompt, use_cache=True)
+    cache = out.cache
+    cache.batch_repeat_interleave(k)
+    logits = out.logits[:, -1].float().expand(k, -1)
+    ahead = None  # logits one token further, when the forced token was fed with the one before it
+    cur_len = n_prompt
+    while True:
+        gen = running[:, n_prompt:cur_len].tolist()
+        states = [grammar.state(g) for g in gen]
+        log_probs = torch.log_softmax(logits, dim=-1) + grammar.table[states]
+        acc = (log_probs + running_scores[:, None]).reshape(1, -1)
+        topk_lp, topk_idx = torch.topk(acc, k=keep)
+        topk_lp, topk_idx = topk_lp[0], topk_idx[0]
+        vocab = log_probs.shape[-1]
+        parent_of, token = topk_idx // vocab, topk_idx % vocab
+        topk_seqs = running[parent_of]
+        topk_seqs[:, cur_len] = token
+        hits = (token == eos) | (cur_len + 1 >= max_length)
+
+        run_lp = topk_lp + hits.to(torch.float32) * NEG
+        nxt = torch.topk(run_lp, k=k)[1]
+        running, running_scores, parent = topk_seqs[nxt], run_lp[nxt], parent_of[nxt]
+
+        just = hits & top_mask
+        fin_lp = topk_lp / ((cur_len + 1 - n_prompt) ** 0.0)
+        fin_lp = fin_lp + float(bool(finished.all())) * NEG
+        fin_lp = fin_lp + float(not improvable) * NEG
+        fin_lp = fin_lp + (~just).to(torch.float32) * NEG
+        merged = torch.topk(torch.cat((beam_scores, fin_lp)), k=k)[1]
+        sequences = torch.cat((sequences, topk_seqs))[merged]
+        beam_scores = torch.cat((beam_scores, fin_lp))[merged]
+        finished = torch.cat((finished, just))[merged]
+
+        cur_len += 1
+        worst = torch.where(finished, beam_scores.min(), torch.tensor(NEG))
+        improvable = improvable and bool((running_scores[0] > worst).any())
+        if not (improvable and not bool(finished.all()) and not bool(hits.all())):
+            break
+
+        new_tokens = running[:, cur_len - 1]
+        if ahead is not None:  # the last step was forced and its token already fed: no model call
+            fed = ahead["tokens"][parent]
+            if bool((fed == new_tokens).all()):
+                cache.reorder_cache(parent)
+                logits, ahead = ahead["logits"][parent], None
+                continue
+            cache.crop(-1)  # a beam took another token than the forced one (only on -inf ties): feed it
+            ahead = None
+        cache.reorder_cache(parent)
+        forced = [grammar.forced(grammar.state(g)) for g in running[:, n_prompt:cur_len].tolist()]
+        if all(f is not None for f in forced) and cur_len + 1 < max_length:
+            feed = torch.stack((new_tokens, torch.tensor(forced)), dim=1)
+            two = model(feed, cache=cache, use_cache=True).logits.float()
+            logits, ahead = two[:, 0], {"tokens": feed[:, 1], "logits": two[:, 1]}
+        else:
+            logits = model(new_tokens[:, None], cache=cache, use_cache=True).logits[:, -1].float()
+    return [(seq[n_prompt:].tolist(), float(s)) for seq, s in zip(sequences, beam_scores)]
