@@ -395,6 +395,7 @@ stages:
       - critics.feasibility.backbone
       - evaluation.max_steps
       - evaluation.steps_per_expert_step
+      - evaluation.workers
     outs:
       - reports/table2.md:
           cache: false

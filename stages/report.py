@@ -42,5 +42,6 @@ if __name__ == "__main__":
             "reports/plots/sr_vs_tau.csv",
             "reports",
             episodes_dirs=["data/episodes", "data/test_episodes"],
+            workers=p.evaluation.workers,
         ),
     )

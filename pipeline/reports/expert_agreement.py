@@ -47,9 +47,10 @@ def replayed_states(episode: Episode, record: dict, env: VirtualHomeEnv) -> Iter
         raise ValueError(f"{episode.episode_id}: replaying its record did not end where the record says it did")
 
 
-def expert_agreement(records: list[dict], episodes: dict[str, Episode], desc: str = "expert agreement") -> dict:
+def agreement_counts(records: list[dict], episodes: dict[str, Episode], desc: str = "expert agreement") -> dict:
+    """The counts behind `expert_agreement`, which add up over any split of `records` into parts."""
     env, memo = VirtualHomeEnv(), {}
-    n = top1 = in_first = dead = failed = shown = 0
+    counts = dict.fromkeys(("states", "top1", "in_first", "dead_ends", "expert_failures", "shown"), 0)
     for r in tqdm(records, desc=desc, unit="episode", mininterval=5):
         ep = episodes[r["episode_id"]]
         for executed, step in replayed_states(ep, r, env):
@@ -69,20 +70,59 @@ def expert_agreement(records: list[dict], episodes: dict[str, Episode], desc: st
             if expert is None:
                 continue
             if expert in (_DEAD, _FAILED):
-                dead += expert == _DEAD
-                failed += expert == _FAILED
+                counts["dead_ends"] += expert == _DEAD
+                counts["expert_failures"] += expert == _FAILED
                 continue
             actions = [p.get("action") for p in first]
-            n += 1
-            shown += len(actions)
-            top1 += actions[0] == expert
-            in_first += expert in actions
+            counts["states"] += 1
+            counts["shown"] += len(actions)
+            counts["top1"] += actions[0] == expert
+            counts["in_first"] += expert in actions
+    return counts
+
+
+def summarise(counts: dict) -> dict:
+    n = counts["states"]
     pct = lambda k: 100.0 * k / n if n else None  # noqa: E731
     return {
         "states": n,
-        "dead_ends": dead,
-        "expert_failures": failed,
-        "expert_top1_pct": pct(top1),
-        "expert_in_first_k_pct": pct(in_first),
-        "proposals_per_state": shown / n if n else None,
+        "dead_ends": counts["dead_ends"],
+        "expert_failures": counts["expert_failures"],
+        "expert_top1_pct": pct(counts["top1"]),
+        "expert_in_first_k_pct": pct(counts["in_first"]),
+        "proposals_per_state": counts["shown"] / n if n else None,
     }
+
+
+def expert_agreement(records: list[dict], episodes: dict[str, Episode], desc: str = "expert agreement") -> dict:
+    return summarise(agreement_counts(records, episodes, desc))
+
+
+def expert_agreements(
+    jobs: dict[str, list[dict]], episodes: dict[str, Episode], workers: int = 1, chunk: int = 25
+) -> dict[str, dict]:
+    """`expert_agreement` of each job (name -> records), its records replayed in chunks over `workers`
+    processes (the expert's planning is pure Python and one core's work per chunk)."""
+    parts = [(name, recs[i : i + chunk]) for name, recs in jobs.items() for i in range(0, len(recs), chunk)]
+    totals = {
+        name: dict.fromkeys(("states", "top1", "in_first", "dead_ends", "expert_failures", "shown"), 0) for name in jobs
+    }
+
+    def need(recs):
+        return {r["episode_id"]: episodes[r["episode_id"]] for r in recs}
+
+    if workers <= 1 or len(parts) <= 1:
+        results = [agreement_counts(recs, episodes, f"expert agreement {name}") for name, recs in parts]
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = [
+                pool.submit(agreement_counts, recs, need(recs), f"expert agreement {name}") for name, recs in parts
+            ]
+            results = [f.result() for f in futures]
+    for (name, _), counts in zip(parts, results):
+        for k, v in counts.items():
+            totals[name][k] += v
+    return {name: summarise(c) for name, c in totals.items()}

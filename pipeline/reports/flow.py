@@ -11,7 +11,7 @@ from prefect import flow
 from pipeline.io import write_json
 from pipeline.records import read_not_run, read_records_dir
 from pipeline.reports.expert_agreement import DEFINITIONS as AGREEMENT_DEFINITIONS
-from pipeline.reports.expert_agreement import expert_agreement
+from pipeline.reports.expert_agreement import expert_agreements
 from pipeline.reports.planner import DEFINITIONS, planner_metrics
 from pipeline.reports.plots import plot_sr_by_method, plot_sr_vs_tau
 from pipeline.reports.tables import failures_table, pooled_records, sr_counts, summarize, summary_frame, write_tables
@@ -38,10 +38,12 @@ def report_flow(
     out_dir: str,
     reasons: dict[str, str] | None = None,
     episodes_dirs: list[str] | None = None,
+    workers: int = 1,
 ) -> dict:
     """reasons: method -> why it has no records; the records dirs' not_run notes fill in the rest.
     episodes_dirs: where the split files are; with them, planner_metrics.json also says how often the planner
-    proposed the expert's next action on the states that `lid` and `ddcg` visited."""
+    proposed the expert's next action on the states that `lid` and `ddcg` visited, replayed over `workers`
+    processes."""
     out = Path(out_dir)
     (out / "plots").mkdir(parents=True, exist_ok=True)
     jobs = collect(records_dirs)
@@ -95,11 +97,10 @@ def report_flow(
     definitions = dict(DEFINITIONS)
     if episodes_dirs:
         episodes = {e.episode_id: e for eps in load_splits(*episodes_dirs).values() for e in eps}
-        for s in planner:
-            for m in ("lid", "ddcg"):
-                if jobs.get((m, s)):
-                    agreement = expert_agreement(jobs[(m, s)], episodes, desc=f"expert agreement {m}/{s}")
-                    planner[s][f"expert_on_{m}_states"] = {k: _r(v) for k, v in agreement.items()}
+        replay = {f"{m}/{s}": jobs[(m, s)] for s in planner for m in ("lid", "ddcg") if jobs.get((m, s))}
+        for name, agreement in expert_agreements(replay, episodes, workers).items():
+            m, s = name.split("/")
+            planner[s][f"expert_on_{m}_states"] = {k: _r(v) for k, v in agreement.items()}
         definitions["expert_on_<method>_states"] = AGREEMENT_DEFINITIONS
     write_json({**planner, "definitions": definitions}, out / "planner_metrics.json")
     return metrics

@@ -7,7 +7,7 @@ import pytest
 
 from pipeline.agents.baselines import LIDAgent
 from pipeline.agents.rollout import rollout
-from pipeline.reports.expert_agreement import expert_agreement, replayed_states
+from pipeline.reports.expert_agreement import expert_agreement, expert_agreements, replayed_states
 from pipeline.env import VirtualHomeEnv
 from pipeline.tasks.expert import expert_plan_from
 from tests.agents.agent_fakes import ScriptedPlanner, make_episode, short
@@ -62,3 +62,15 @@ def test_a_record_that_does_not_replay_to_its_outcome_is_an_error(episode, plan)
     rec["step_records"][-1]["action"] = "[WALK] <bathroom> (11)"  # the last step is not the one that was sent
     with pytest.raises(ValueError, match="did not end where the record says"):
         list(replayed_states(episode, rec, VirtualHomeEnv()))
+
+
+def test_chunks_over_processes_add_up_to_the_one_process_result(episode, plan):
+    k = next(i for i, a in enumerate(plan) if a.startswith("[OPEN]"))
+    at_open = tuple(short(a) for a in plan[:k])
+    good = record(episode, ScriptedPlanner(plan))
+    stuck = record(episode, ScriptedPlanner(plan, table={at_open: [(PUTIN, 0.0)]}), max_steps=6)
+    jobs = {"a/x": [good, stuck, good], "b/x": [stuck]}
+    episodes = {episode.episode_id: episode}
+    one = {name: expert_agreement(recs, episodes) for name, recs in jobs.items()}
+    assert one["a/x"] != one["b/x"]  # the jobs differ, so a mixed-up merge would show
+    assert expert_agreements(jobs, episodes, workers=2, chunk=1) == one
