@@ -66,6 +66,7 @@ stages:
       - &text pipeline/text.py
       - &planner_base pipeline/planners/base.py
       - &planner_local pipeline/planners/local.py
+      - &planner_beam pipeline/planners/beam.py
       - &reproducibility pipeline/reproducibility.py
       - pipeline/planners/flow.py
       - pipeline/planners/dagger.py
@@ -98,6 +99,7 @@ stages:
       - *text
       - *planner_base
       - *planner_local
+      - *planner_beam
       - *reproducibility
       - &critics pipeline/critics
       - models/planner
@@ -123,6 +125,7 @@ stages:
       - *text
       - *planner_base
       - *planner_local
+      - *planner_beam
       - *reproducibility
       - *critics
       - models/planner
@@ -148,6 +151,7 @@ stages:
       - *text
       - *planner_base
       - *planner_local
+      - *planner_beam
       - *reproducibility
       - *critics
       - data/critic_data
@@ -237,6 +241,7 @@ stages:
       - *text
       - *planner_base
       - *planner_local
+      - *planner_beam
       - *reproducibility
       - *critics
       - metrics
