@@ -10,7 +10,7 @@ from prefect import flow
 
 from pipeline.agents.registry import needs_llm_backend
 from pipeline.config import Params
-from pipeline.evaluation.runner import EvalSpec, run_jobs
+from pipeline.evaluation.runner import EvalSpec, make_task_runner, run_jobs
 from pipeline.io import read_parquet, write_json
 from pipeline.records import read_records, summarize, write_not_run
 
@@ -82,7 +82,23 @@ def tune_flow(
     """Choose tau (C_Q threshold), then beta (Eq. 3 temperature), then C_F's threshold, one after the other, by
     DDCG's SR on validation episodes (ties broken by goal progress); tau and beta are searched at
     params.evaluation.feasibility_threshold. DGAP's threshold gets its own search on its own grid, at the tuned
-    beta that its Eq. 3 shares with DDCG. No stop bar is tuned: the stop rule is the same for all (STOP_RULE)."""
+    beta that its Eq. 3 shares with DDCG. No stop bar is tuned: the stop rule is the same for all (STOP_RULE).
+    Every setting's episodes run on one pool of workers, so the planner's and critics' caches of a state that two
+    settings reach serve both."""
+    ev = params.evaluation
+    runner = make_task_runner(ev.task_runner, ev.workers, ev.dask_address)
+    search = tune_search if runner is None else tune_search.with_options(task_runner=runner)
+    result = search(params, episodes_dir, planner_dir, critic_dirs, records_dir, in_flow=runner is not None)
+    Path(curve_path).parent.mkdir(parents=True, exist_ok=True)
+    pd.DataFrame(result["curve"]).to_csv(curve_path, index=False)
+    write_json(result, report_path)
+    return result
+
+
+@flow(name="tune-search", log_prints=False, persist_result=False)
+def tune_search(
+    params: Params, episodes_dir: str, planner_dir: str, critic_dirs: dict[str, str], records_dir: str, in_flow: bool
+) -> dict:
     ev = params.evaluation
     rows = {"validation": episode_rows(episodes_dir, "validation", ev.validation_episodes)}
     curve = []
@@ -103,6 +119,7 @@ def tune_flow(
             task_runner=ev.task_runner,
             workers=ev.workers,
             dask_address=ev.dask_address,
+            in_flow=in_flow,
         )
         s = summarize(read_records(paths[(method, "validation")]))
         curve.append(
@@ -147,9 +164,6 @@ def tune_flow(
         "validation_episodes": len(rows["validation"]),
         "curve": curve,
     }
-    Path(curve_path).parent.mkdir(parents=True, exist_ok=True)
-    pd.DataFrame(curve).to_csv(curve_path, index=False)
-    write_json(result, report_path)
     return result
 
 

@@ -189,7 +189,11 @@ def _finalise(path: Path, rows: list[dict], key: str) -> int:
 @flow(name="evaluate-episodes", log_prints=False, persist_result=False)
 def fan_out(spec: EvalSpec, pending_file: str, paths: dict[str, str], key: str) -> None:
     # the episodes travel in a file: flow parameters go to the Prefect API, which refuses large ones (HTTP 422)
-    pending = json.loads(Path(pending_file).read_text())
+    submit_pending(spec, json.loads(Path(pending_file).read_text()), paths, key)
+
+
+def submit_pending(spec: EvalSpec, pending: list, paths: dict[str, str], key: str) -> None:
+    """The work units as tasks of the current flow's task runner; records are appended as units complete."""
     bar = tqdm(total=_runs(pending), desc="episodes", mininterval=5)
     futures = {run_methods_task.submit(spec, ms, rows, key): s for ms, s, rows in pending}
     for fut in as_completed(list(futures)):
@@ -244,8 +248,11 @@ def run_jobs(
     task_runner: str = "processes",
     workers: int = 2,
     dask_address: str | None = None,
+    in_flow: bool = False,
 ) -> dict[tuple[str, str], Path]:
-    """Evaluate each (method, split) job; returns the records file of each."""
+    """Evaluate each (method, split) job; returns the records file of each. `in_flow`: the work units go to the
+    task runner of the flow this is called in, whose workers (and their planner and critic caches) outlive the
+    call, instead of to a pool of their own."""
     records_dir = Path(records_dir)
     key = run_key(spec)
     paths: dict[tuple[str, str], Path] = {}
@@ -264,8 +271,11 @@ def run_jobs(
             if r["episode_id"] not in done:
                 todo.setdefault(split, {}).setdefault(r["episode_id"], []).append(method)
     pending = _chunks(todo, episodes, chunk_size)
-    runner = make_task_runner(task_runner, workers, dask_address)
-    if runner is None:
+    runner = None if in_flow else make_task_runner(task_runner, workers, dask_address)
+    if in_flow:
+        if pending:
+            submit_pending(spec, pending, {f"{m}/{s}": str(p) for (m, s), p in paths.items()}, key)
+    elif runner is None:
         bar = tqdm(total=_runs(pending), desc="episodes", mininterval=5)
         for methods, split, rows in pending:
             for method, recs in run_methods(spec, methods, rows, key):

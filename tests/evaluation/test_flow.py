@@ -1,5 +1,7 @@
 """How the `tune` stage picks tau and beta from validation scores."""
 
+import pytest
+
 from pipeline.evaluation.flow import best_setting
 
 
@@ -30,9 +32,11 @@ def test_cf_threshold_grid_values_must_be_probabilities():
         section("evaluation", feasibility_threshold_grid=[])
 
 
-def test_tune_flow_searches_each_grid_in_turn(tmp_path, apartment1, monkeypatch):
+@pytest.mark.parametrize("task_runner", ["sequential", "threads"])
+def test_tune_flow_searches_each_grid_in_turn(tmp_path, apartment1, monkeypatch, task_runner):
     """The tune stage over fake components: DDCG's settings from tau_grid, beta_grid and the C_F grid; DGAP's
-    from its own dgap_threshold_grid; the result and the curve are written, with no stop bar in either."""
+    from its own dgap_threshold_grid; the result and the curve are written, with no stop bar in either. With a
+    task runner, every setting runs on the tune flow's one pool: no setting starts a pool of its own."""
     import json
 
     import pandas as pd
@@ -49,6 +53,9 @@ def test_tune_flow_searches_each_grid_in_turn(tmp_path, apartment1, monkeypatch)
         "components",
         lambda spec: (ScriptedPlanner(), {k: ConstantCritic() for k in ("feasibility", "quality", "dgap")}),
     )
+    pools = []
+    make = runner.make_task_runner
+    monkeypatch.setattr(runner, "make_task_runner", lambda *a: pools.append(a) or make(*a))
     episodes = tmp_path / "episodes"
     episodes.mkdir()
     pd.DataFrame([make_episode(apartment1, episode_id=f"val-{i}").to_row() for i in range(2)]).to_parquet(
@@ -64,7 +71,7 @@ def test_tune_flow_searches_each_grid_in_turn(tmp_path, apartment1, monkeypatch)
                     feasibility_threshold_grid=[0.5],
                     dgap_threshold_grid=[2.0, 3.0],
                     validation_episodes=2,
-                    task_runner="sequential",
+                    task_runner=task_runner,
                     max_steps=20,
                 )
             )
@@ -96,6 +103,7 @@ def test_tune_flow_searches_each_grid_in_turn(tmp_path, apartment1, monkeypatch)
         2.0,
     )
     assert json.loads((tmp_path / "tuning.json").read_text())["validation_sr"] == 100.0
+    assert len(pools) == (0 if task_runner == "threads" else len(curve))  # run_jobs made no pool of its own
 
 
 def test_an_episode_subset_is_spread_over_the_splits_blocks():
