@@ -1,7 +1,7 @@
 # The DAG behind Tables 2 and 3. Each stage runs a Prefect flow through a thin script in stages/.
 # A stage's deps are its script, every pipeline/ module it imports (tests/pipeline_dag/test_stage_deps.py
 # follows the imports) and its inputs; its params are the keys it reads. The test side (build_test_episodes,
-# synthesize_test, evaluate, ablations) hangs off episodes.test_seed, so a fresh test draw retrains nothing.
+# synthesize_test, evaluate, report) hangs off episodes.test_seed, so a fresh test draw retrains nothing.
 stages:
   build_episodes:
     cmd: python stages/build_episodes.py
@@ -297,47 +297,8 @@ stages:
           cache: false
 
   evaluate:
-    cmd: python stages/run_evaluation.py main
+    cmd: python stages/run_evaluation.py
     deps:
-      - stages/run_evaluation.py
-      - *config
-      - *io
-      - *orchestration
-      - *provenance
-      - *env
-      - *episode
-      - *replay
-      - *text
-      - *planners
-      - *reproducibility
-      - pipeline/agents
-      - *evaluation
-      - *records
-      - *critic_base
-      - *metric_modules
-      - *critic_model
-      - *scorer
-      - *oracle
-      - *expert
-      - data/episodes
-      - data/test_episodes
-      - models/planner
-      - models/cf
-      - models/cq
-      - models/dgap
-      - reports/tuning.json
-    params:
-      - planner.backend
-      - planner.num_candidates
-      - critics.scoring
-      - evaluation
-    outs:
-      - data/records/main:
-          persist: true  # a killed run resumes from the records already written
-
-  ablations:
-    cmd: python stages/run_evaluation.py ablations
-    deps:  # the evaluate stage's, and the progress C_Q
       - stages/run_evaluation.py
       - *config
       - *io
@@ -371,7 +332,9 @@ stages:
       - planner.num_candidates
       - critics.scoring
       - evaluation
-    outs:
+    outs:  # main methods and ablations on one pool (shared caches), their records apart
+      - data/records/main:
+          persist: true  # a killed run resumes from the records already written
       - data/records/ablations:
           persist: true
 

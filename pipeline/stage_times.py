@@ -8,7 +8,7 @@ from pathlib import Path
 import pandas as pd
 
 # The stages `dvc exp run -S episodes.test_seed=<n>` reruns: everything downstream of the test episodes.
-FRESH_DRAW_STAGES = ("build_test_episodes", "synthesize_test", "evaluate_critics", "evaluate", "ablations", "report")
+FRESH_DRAW_STAGES = ("build_test_episodes", "synthesize_test", "evaluate_critics", "evaluate", "report")
 
 
 def stage_times(timings_dir: str | Path, order: list[str]) -> pd.DataFrame:

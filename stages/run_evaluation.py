@@ -1,46 +1,44 @@
-"""DVC stages evaluate / ablations: `python stages/run_evaluation.py main|ablations` runs the methods on the test
-splits (and the planner alone on validation too); a method the planner backend cannot play is skipped
-(pipeline.agents.registry.needs_llm_backend). Not named evaluate.py: on sys.path it would shadow the `evaluate`
-package. Outs: data/records/<main|ablations>/."""
-
-import sys
+"""DVC stage evaluate: every method of Tables 2 and 3 on the test splits, and the planner alone on validation too;
+a method the planner backend cannot play is skipped (pipeline.agents.registry.needs_llm_backend). The main
+methods and the ablations run on one pool, a chunk of episodes running every method in one process, so that the
+planner's and critics' caches serve each state once for all of them. Not named evaluate.py: on sys.path it would
+shadow the `evaluate` package. Outs: data/records/main/ and data/records/ablations/."""
 
 from pipeline.orchestration import run_stage  # first: it sets Prefect's environment before Prefect is imported
 
 from pipeline.critics.base import CRITIC_DIRS, PROGRESS_CQ_DIR  # noqa: E402
 from pipeline.evaluation.flow import ABLATIONS, TEST_SPLITS, evaluate_flow  # noqa: E402
 
-ABLATION_CRITICS = {**CRITIC_DIRS, "quality_progress": PROGRESS_CQ_DIR}  # ddcg_cq_progress's C_Q
+ALL_CRITICS = {**CRITIC_DIRS, "quality_progress": PROGRESS_CQ_DIR}  # ddcg_cq_progress's C_Q too
+RECORDS = {"main": "data/records/main", "ablations": "data/records/ablations"}
 
 
-def body(p, which: str):
-    methods = [m for m in p.evaluation.methods if (m in ABLATIONS) == (which == "ablations")]
+def body(p):
+    methods = list(p.evaluation.methods)
+    records = {m: RECORDS["ablations" if m in ABLATIONS else "main"] for m in methods}
     out = evaluate_flow(
         p,
         methods,
         list(TEST_SPLITS),
         "data/test_episodes",  # built by build_test_episodes from episodes.test_seed
         "models/planner",
-        ABLATION_CRITICS if which == "ablations" else CRITIC_DIRS,
+        ALL_CRITICS,
         "reports/tuning.json",
-        f"data/records/{which}",
+        records,
     )
-    if which == "main" and "lid" in methods:  # the planner alone on validation too (issue: every split)
+    if "lid" in methods:  # the planner alone on validation too (issue: every split)
         evaluate_flow(
             p,
             ["lid"],
             ["validation"],
             "data/episodes",
             "models/planner",
-            CRITIC_DIRS,
+            ALL_CRITICS,
             "reports/tuning.json",
-            f"data/records/{which}",
+            RECORDS["main"],
         )
     return {"jobs": len(out)}
 
 
 if __name__ == "__main__":
-    which = sys.argv[1] if len(sys.argv) == 2 else ""
-    if which not in ("main", "ablations"):
-        sys.exit("usage: run_evaluation.py main|ablations")
-    run_stage("evaluate" if which == "main" else "ablations", lambda p: body(p, which))
+    run_stage("evaluate", body)

@@ -1,4 +1,4 @@
-"""Prefect flows of the `tune`, `evaluate` and `ablations` stages."""
+"""Prefect flows of the `tune` and `evaluate` stages."""
 
 from __future__ import annotations
 
@@ -176,15 +176,17 @@ def evaluate_flow(
     planner_dir: str,
     critic_dirs: dict[str, str],
     tuning_path: str,
-    records_dir: str,
+    records_dir: str | dict[str, str],
 ) -> dict:
+    """`records_dir`: one folder, or a folder per method (main methods and ablations run in one pool, so a chunk
+    of episodes runs every method in one process and its planner and critic caches serve them all)."""
     tuning = json.loads(Path(tuning_path).read_text())
     ev = params.evaluation
     backend = params.planner.backend.type
     skipped = {m: why for m in methods if (why := needs_llm_backend(m, backend)) is not None}
     for m, why in skipped.items():
         print(f"{m}: not run with the {backend!r} planner backend ({why})")
-        write_not_run(records_dir, m, why)  # the report prints the reason in place of numbers
+        write_not_run(records_dir[m] if isinstance(records_dir, dict) else records_dir, m, why)  # shown in the tables
     methods = [m for m in methods if m not in skipped]
     rows = {s: episode_rows(episodes_dir, s, ev.episodes_per_split) for s in splits}
     spec = make_spec(

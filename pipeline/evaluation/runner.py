@@ -243,22 +243,23 @@ def run_jobs(
     jobs: list[tuple[str, str]],
     episodes: dict[str, list[dict]],
     spec: EvalSpec,
-    records_dir: str | Path,
+    records_dir: str | Path | dict[str, str | Path],
     chunk_size: int = 4,
     task_runner: str = "processes",
     workers: int = 2,
     dask_address: str | None = None,
     in_flow: bool = False,
 ) -> dict[tuple[str, str], Path]:
-    """Evaluate each (method, split) job; returns the records file of each. `in_flow`: the work units go to the
-    task runner of the flow this is called in, whose workers (and their planner and critic caches) outlive the
-    call, instead of to a pool of their own."""
-    records_dir = Path(records_dir)
+    """Evaluate each (method, split) job; returns the records file of each, under `records_dir` (or under
+    `records_dir[method]`: methods with records in different places still share work units). `in_flow`: the
+    work units go to the task runner of the flow this is called in, whose workers (and their planner and critic
+    caches) outlive the call, instead of to a pool of their own."""
+    dir_of = (lambda m: Path(records_dir[m])) if isinstance(records_dir, dict) else (lambda m: Path(records_dir))
     key = run_key(spec)
     paths: dict[tuple[str, str], Path] = {}
     todo: dict[str, dict[str, list[str]]] = {}  # split -> episode id -> methods still to run it
     for method, split in jobs:
-        path = records_path(records_dir, method, split)
+        path = records_path(dir_of(method), method, split)
         path.parent.mkdir(parents=True, exist_ok=True)
         paths[(method, split)] = path
         dropped = _finalise(path, episodes[split], key)
@@ -283,7 +284,7 @@ def run_jobs(
                 bar.update(len(recs))
         bar.close()
     elif pending:
-        pending_file = records_dir / ".pending.json"
+        pending_file = dir_of(jobs[0][0]) / ".pending.json"
         pending_file.write_text(json.dumps(pending))
         try:
             fan_out.with_options(task_runner=runner)(

@@ -72,6 +72,21 @@ def test_one_work_unit_runs_the_same_episodes_for_every_method_still_to_run(tmp_
     assert calls == [(["lid"], ["ep-0"]), (["lid", "ddcg"], ["ep-1", "ep-2"])]
 
 
+def test_methods_with_records_apart_share_work_units(tmp_path, episodes, fake_components, monkeypatch):
+    """Table 2's methods and the ablations write to their own folders and still run in one unit per chunk."""
+    calls, real = [], runner.run_methods
+    monkeypatch.setattr(
+        runner, "run_methods", lambda spec, ms, rows, key: calls.append(list(ms)) or real(spec, ms, rows, key)
+    )
+    dirs = {"lid": tmp_path / "main", "lid_checked": tmp_path / "ablations"}
+    paths = run_jobs(list((m, "test") for m in dirs), episodes, SPEC, dirs, chunk_size=3, task_runner="sequential")
+    assert calls == [["lid", "lid_checked"]]
+    assert paths[("lid", "test")] == tmp_path / "main" / "lid" / "test.jsonl"
+    assert paths[("lid_checked", "test")] == tmp_path / "ablations" / "lid_checked" / "test.jsonl"
+    assert all(len(read_records(p)) == 3 for p in paths.values())
+    assert not (tmp_path / "main" / "lid_checked").exists() and not (tmp_path / "ablations" / "lid").exists()
+
+
 def test_episode_seed_is_stable_and_distinct():
     assert episode_seed(0, "ddcg", "ep-1") == episode_seed(0, "ddcg", "ep-1")
     assert episode_seed(0, "ddcg", "ep-1") != episode_seed(0, "lid", "ep-1")

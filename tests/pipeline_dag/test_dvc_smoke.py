@@ -39,7 +39,7 @@ def status(cwd) -> dict:
     return json.loads(run([str(Path(sys.executable).parent / "dvc"), "status", "--json"], cwd) or "{}")
 
 
-TEST_SIDE = {"build_test_episodes", "synthesize_test", "evaluate_critics", "evaluate", "ablations", "report"}
+TEST_SIDE = {"build_test_episodes", "synthesize_test", "evaluate_critics", "evaluate", "report"}
 
 
 def downstream(stages: dict, start: str) -> set[str]:
