@@ -18,6 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import pipeline.orchestration  # noqa: E402,F401  (first: passive OpenMP waits, as the stages run)
 import torch  # noqa: E402
 from transformers import GPT2LMHeadModel  # noqa: E402
 

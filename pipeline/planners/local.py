@@ -334,9 +334,10 @@ class GroundedActionLogitsProcessor(LogitsProcessor):
         self.prompt_len = prompt_len
         # per prompt: name token -> id tokens (only ids the agent can see now, when `visible` is given:
         # the goal names its targets by id wherever they are, and the expert walks to a room first)
-        self.objects = [self._objects(p, visible[k] if visible else None) for k, p in enumerate(prompts)]
+        self.objects = [self.objects_in(p, visible[k] if visible else None) for k, p in enumerate(prompts)]
 
-    def _objects(self, ids: list[int], visible: set[int] | None) -> dict[int, list[int]]:
+    def objects_in(self, ids: list[int], visible: set[int] | None) -> dict[int, list[int]]:
+        """Per name token of the prompt `ids`, the id tokens it is written with (those in `visible`, if given)."""
         out: dict[int, set[int]] = {}
         for i in range(len(ids) - 3):
             if (
@@ -424,18 +425,20 @@ class LocalPlanner:
         self.max_new_tokens = max_new_tokens
         self.usage = PlannerUsage()
         self._beams = lru_cache(maxsize=4096)(self._beam_search)
+        self._grammar = GroundedActionLogitsProcessor(self.tokenizer, [], 0)  # the vocabulary's part, built once
 
     def _beam_search(self, prompt: str, k: int, visible: frozenset[int], reference: bool = False):
         """The k beams of `prompt` as (text, summed log-prob), best first. `reference`: the same search by
         transformers' `generate` (slower; kept to check `grounded_beam_search` against)."""
         ids = self.tokenizer(prompt, add_special_tokens=False, return_tensors="pt")["input_ids"]
         ids = ids[:, -(self.model.config.n_positions - self.max_new_tokens) :]
-        grammar = GroundedActionLogitsProcessor(self.tokenizer, ids.tolist(), ids.shape[1], [set(visible)])
         with torch.no_grad():
             if reference:
+                grammar = GroundedActionLogitsProcessor(self.tokenizer, ids.tolist(), ids.shape[1], [set(visible)])
                 beams = self._generate(ids, k, grammar)
             else:
-                table = GrammarTable(grammar, grammar.objects[0], self.model.config.vocab_size)
+                objects = self._grammar.objects_in(ids[0].tolist(), set(visible))
+                table = GrammarTable(self._grammar, objects, self.model.config.vocab_size)
                 beams = grounded_beam_search(
                     self.model, ids, k, table, self.max_new_tokens, self.tokenizer.pad_token_id
                 )
