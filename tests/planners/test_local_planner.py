@@ -216,3 +216,28 @@ def test_bench_next_action_accuracy_counts_top1_and_top4_per_verb(trained, tmp_p
     assert set(res["in_top4_by_verb"]) == set(res["top1_by_verb"]) and "done" in res["in_top4_by_verb"]
     for rate in res["in_top4_by_verb"].values():
         assert 0.0 <= rate <= 1.0
+
+
+def test_length_bucket_batches_cover_every_example_once_with_little_padding():
+    import random
+
+    from pipeline.planners.local import LengthBucketSampler, length_bucket_batches
+
+    rng = random.Random(1)
+    lengths = [rng.randint(50, 500) for _ in range(203)]
+    batches = length_bucket_batches(lengths, 16, seed=0)
+    flat = [i for b in batches for i in b]
+    assert sorted(flat) == list(range(203))
+    assert all(len(b) == 16 for b in batches[:-1]) and len(batches[-1]) == 203 % 16
+
+    def padding(bs):
+        return sum(len(b) * max(lengths[i] for i in b) - sum(lengths[i] for i in b) for b in bs)
+
+    order = random.Random(0).sample(range(203), 203)
+    shuffled = [order[k : k + 16] for k in range(0, 203, 16)]
+    assert padding(batches) < padding(shuffled) / 3
+    # the batches come in random order, not longest first, and each epoch draws anew
+    first = [max(lengths[i] for i in b) for b in batches[:-1]]
+    assert first[:8] != sorted(first[:8]) and first[:8] != sorted(first[:8], reverse=True)  # a pool's batches
+    sampler = LengthBucketSampler(lengths, 16, seed=0)
+    assert list(sampler) == flat and list(sampler) != flat
