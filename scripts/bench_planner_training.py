@@ -42,12 +42,12 @@ def padding_share(batches: list[list[dict]]) -> float:
     return 1 - real / total
 
 
-def time_steps(model, batches, pad_id, loss_fn, lr, multiple=1) -> float:
+def time_steps(model, batches, pad_id, loss_fn, lr) -> float:
     opt = torch.optim.AdamW(model.parameters(), lr=lr)
     model.train()
     start = time.perf_counter()
     for batch in batches:
-        loss = loss_fn(model, _collate(batch, pad_id, multiple))
+        loss = loss_fn(model, _collate(batch, pad_id))
         loss.backward()
         opt.step()
         opt.zero_grad()

@@ -130,8 +130,8 @@ def _encode(tokenizer, ex: TrainExample, max_length: int) -> dict:
     return {"input_ids": ids, "labels": [-100] * len(p) + t}
 
 
-def _collate(batch, pad_id, multiple: int = 1):
-    n = -(-max(len(b["input_ids"]) for b in batch) // multiple) * multiple
+def _collate(batch, pad_id):
+    n = max(len(b["input_ids"]) for b in batch)
     ids = torch.full((len(batch), n), pad_id)
     labels = torch.full((len(batch), n), -100)
     mask = torch.zeros((len(batch), n), dtype=torch.long)
@@ -174,8 +174,8 @@ class LengthBucketSampler(torch.utils.data.Sampler):
 
 
 def target_loss(model, batch: dict) -> torch.Tensor:
-    """Mean cross-entropy of the target tokens, with the output layer computed only where a target token is
-    predicted (the prompt's positions have no loss, and its vocabulary-wide output layer is most of the step)."""
+    """Mean cross-entropy of the target tokens (transformers' causal-LM loss), with the output layer computed only
+    where a target token is predicted: the prompt's positions have no loss."""
     hidden = model.transformer(
         input_ids=batch["input_ids"], attention_mask=batch["attention_mask"], use_cache=False
     ).last_hidden_state
