@@ -1,4 +1,5 @@
-"""Environment speed: wrapper steps/s against the raw executor's in the same run, and resets/s.
+"""Environment speed: wrapper steps/s against the raw executor's in the same run, with the simulator's own code
+for the hot spots that pipeline.env.fast_simulator replaces and with the fast paths, and resets/s.
 
 Writes reports/env_speed.json. Usage: python scripts/bench_env.py [--apartment PATH] [--repeats N]
 """
@@ -17,7 +18,7 @@ from virtualhome_eval.simulation.evolving_graph.environment import EnvironmentGr
 from virtualhome_eval.simulation.evolving_graph.execution import ScriptExecutor  # noqa: E402
 from virtualhome_eval.simulation.evolving_graph.scripts import Script, parse_script_line  # noqa: E402
 
-from pipeline.env import VirtualHomeEnv  # noqa: E402
+from pipeline.env import VirtualHomeEnv, fast_simulator  # noqa: E402
 from pipeline.env import environment, graph_io, resources  # noqa: E402
 from pipeline.env.graph_io import load_graph  # noqa: E402
 
@@ -82,6 +83,9 @@ def main() -> None:
     bench_raw(path, 5), bench_wrapper(path, 5)  # warm up caches and imports
     raw = bench_raw(path, args.repeats)
     wrapped = bench_wrapper(path, args.repeats)
+    fast_simulator.uninstall()
+    own_raw, own_wrapped = bench_raw(path, args.repeats), bench_wrapper(path, args.repeats)
+    fast_simulator.install()
     cold, warm = bench_resets(path, 200)
     out = {
         "apartment": path.name,
@@ -92,6 +96,12 @@ def main() -> None:
         "wrapper_to_raw_ratio": round(wrapped / raw, 3),
         "raw_ms_per_step": round(1000 / raw, 3),
         "wrapper_ms_per_step": round(1000 / wrapped, 3),
+        "simulator_own_code": {
+            "raw_executor_steps_per_s": round(own_raw, 1),
+            "wrapper_steps_per_s": round(own_wrapped, 1),
+        },
+        "fast_paths_speedup_raw": round(raw / own_raw, 2),
+        "fast_paths_speedup_wrapper": round(wrapped / own_wrapped, 2),
         "resets_per_s_cold": round(cold, 1),
         "resets_per_s_cached": round(warm, 1),
     }

@@ -2,6 +2,7 @@
 
 import random
 
+from pipeline.env import fast_simulator
 from pipeline.env.actions import Action
 from pipeline.env.environment import StepResult, VirtualHomeEnv
 from pipeline.env.goals import Goal, Predicate
@@ -11,5 +12,6 @@ from pipeline.env.parser import ActionParseError, parse_action
 # "random" port for its Prefect API server and two process-pool workers would hang on one port.
 # Nothing draws from the global random without seeding it first: rollouts seed each episode.
 random.seed()
+fast_simulator.install()  # the same states, a walk about 10x faster (tests/env/test_fast_simulator.py)
 
 __all__ = ["Action", "ActionParseError", "Goal", "Predicate", "StepResult", "VirtualHomeEnv", "parse_action"]

@@ -1,0 +1,74 @@
+"""The fast paths of pipeline.env.fast_simulator give the simulator's own results: the same step results and the
+same next states (edge maps, nodes, the whole graph) on expert plans and on random actions from their states."""
+
+import random
+
+import pytest
+
+from pipeline.env import VirtualHomeEnv, fast_simulator
+from pipeline.env.actions import Action
+from pipeline.tasks.expert import expert_plan
+from pipeline.tasks.generator import GoalPolicy, PlacementPolicy, episode_rng, generate_episode, load_apartment
+
+VERBS = ("WALK", "GRAB", "OPEN", "CLOSE", "SWITCHON", "SWITCHOFF", "PUTIN", "PUTBACK", "TURNTO", "DRINK")
+
+
+@pytest.fixture(scope="module")
+def episodes(scenes_dir):
+    out = []
+    for k, name in enumerate(("TrimmedTestScene1_graph.json", "TrimmedTestScene2_graph.json")):
+        apt = load_apartment(scenes_dir / name)
+        for i in range(4):
+            rng, ep = episode_rng(k, "train", i), None
+            while ep is None:
+                ep = generate_episode(
+                    apt, rng, GoalPolicy(max_predicates=3), PlacementPolicy(), 3, f"f{k}_{i}", "train", 0
+                )
+            ep.expert_plan = expert_plan(ep)
+            out.append(ep)
+    return out
+
+
+def state_of(state) -> tuple:
+    """The state's maps, each set as a list in its iteration order (what the observation's lists follow)."""
+    return (
+        {k: list(v) for k, v in state._removed_edges_from.items()},
+        {k: list(v) for k, v in state._new_edges_from.items()},
+        {i: n.to_dict() for i, n in state._new_nodes.items()},
+        state._script_objects,
+    )
+
+
+def outcomes(episodes, per_state: int = 6) -> list:
+    """Per expert state: the expert's step and `per_state` random actions over the visible objects, simulated."""
+    rng, env, out = random.Random(0), VirtualHomeEnv(), []
+    for ep in episodes:
+        obs = ep.make_env(env)[1]
+        for line in ep.expert_plan:
+            known = sorted(obs.known().items())
+            tries = [line]
+            for _ in range(per_state):
+                verb = rng.choice(VERBS)
+                args = tuple((n, i) for i, n in rng.sample(known, 2 if verb in ("PUTIN", "PUTBACK") else 1))
+                tries.append(Action(verb, args))
+            for a in tries:
+                result, state = env.simulate(a)
+                out.append((result, state_of(state), env.graph_dict() if a is line else None))
+            env.step(line)
+            obs = env.observe()
+    return out
+
+
+def test_the_same_steps_and_states_as_the_simulator_s_own_code(episodes):
+    fast = outcomes(episodes)
+    fast_simulator.uninstall()
+    try:
+        slow = outcomes(episodes)
+    finally:
+        fast_simulator.install()
+    assert len(fast) == len(slow) > 300
+    assert sum(r.executed for r, _, _ in slow) > 100  # walks, grabs and opens that change the state
+    for (rf, sf, gf), (rs, ss, gs) in zip(fast, slow):
+        assert rf == rs
+        assert sf == ss
+        assert gf == gs
