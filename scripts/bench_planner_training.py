@@ -3,7 +3,8 @@
 Times `--steps` optimizer steps of the `planner.local` GPT-2 on the train split's demonstrations for each form:
 the loss over the output layer at every position (`model(**batch).loss`, as before) or only at the target positions
 (`pipeline.planners.local.target_loss`), and random batches or batches drawn from length buckets
-(`pipeline.planners.local.length_bucket_batches`). Also the share of each form's tokens that are padding.
+(`pipeline.planners.local.length_bucket_batches`), and GPT-2's `gelu_new` against the same activation fused
+(`gelu_pytorch_tanh`, the planner's). Also the share of each form's tokens that are padding.
 
 Usage: python scripts/bench_planner_training.py [--steps 60] [--threads 2]"""
 
@@ -12,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import random
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -58,6 +60,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3, help="each variant's median of this many timings")
     ap.add_argument("--out", default="reports/planner_train_speed.json")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -76,23 +79,44 @@ def main() -> None:
             for b in length_bucket_batches([len(e["input_ids"]) for e in encoded], params.batch_size, seed=0)
         ],
     }
-    losses = {
-        "all_positions": lambda model, batch: model(**batch).loss,
-        "target_positions": target_loss,
-    }
-    out = {"threads": args.threads, "steps": args.steps, "examples": len(encoded), "forms": {}}
-    for form, batches in forms.items():
-        out["forms"][form] = {"padding_share": round(padding_share(batches), 3)}
-        for name, loss_fn in losses.items():
+    losses = {"all_positions": lambda model, batch: model(**batch).loss, "target_positions": target_loss}
+    # (form, loss, activation): gelu_pytorch_tanh is the planner's; gelu_new is GPT-2's, in five tensor ops
+    variants = [(f, loss, "gelu_pytorch_tanh") for f in forms for loss in losses]
+    variants.append(("random", "target_positions", "gelu_new"))
+    times: dict[tuple, list[float]] = {v: [] for v in variants}
+    for _ in range(args.repeats):  # interleaved, so that a slow spell of the machine hits every variant
+        for form, loss, act in variants:
+            config = _gpt2_config(params, tokenizer)
+            config.activation_function = act
             torch.manual_seed(0)
-            model = GPT2LMHeadModel(_gpt2_config(params, tokenizer))
-            time_steps(model, batches[:3], tokenizer.pad_token_id, loss_fn, params.learning_rate)  # warm-up
-            s = time_steps(model, batches[3 : 3 + args.steps], tokenizer.pad_token_id, loss_fn, params.learning_rate)
-            out["forms"][form][f"{name}_s_per_step"] = round(s, 4)
-            print(form, name, f"{s * 1000:.1f} ms/step", flush=True)
-    base = out["forms"]["random"]["all_positions_s_per_step"]
-    for form in out["forms"].values():
-        form["speedup_target_positions"] = round(base / form["target_positions_s_per_step"], 2)
+            model = GPT2LMHeadModel(config)
+            batches = forms[form]
+            time_steps(model, batches[:3], tokenizer.pad_token_id, losses[loss], params.learning_rate)  # warm-up
+            s = time_steps(
+                model, batches[3 : 3 + args.steps], tokenizer.pad_token_id, losses[loss], params.learning_rate
+            )
+            times[(form, loss, act)].append(s)
+            print(form, loss, act, f"{s * 1000:.1f} ms/step", flush=True)
+    median = {v: statistics.median(t) for v, t in times.items()}
+    out = {"threads": args.threads, "steps": args.steps, "repeats": args.repeats, "examples": len(encoded)}
+    out["forms"] = {
+        form: {
+            "padding_share": round(padding_share(forms[form]), 3),
+            **{f"{loss}_s_per_step": round(median[(form, loss, "gelu_pytorch_tanh")], 4) for loss in losses},
+        }
+        for form in forms
+    }
+    base = median[("random", "all_positions", "gelu_pytorch_tanh")]
+    for form, entry in out["forms"].items():
+        entry["speedup_target_positions_vs_random_all_positions"] = round(
+            base / median[(form, "target_positions", "gelu_pytorch_tanh")], 2
+        )
+    fused, plain = (
+        median[("random", "target_positions", "gelu_pytorch_tanh")],
+        median[("random", "target_positions", "gelu_new")],
+    )
+    out["activation"] = {"gelu_new_s_per_step": round(plain, 4), "gelu_pytorch_tanh_s_per_step": round(fused, 4)}
+    out["activation"]["speedup_fused"] = round(plain / fused, 2)
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(json.dumps(out, indent=2))
 

@@ -291,6 +291,7 @@ def _gpt2_config(params, tokenizer) -> GPT2Config:
         n_layer=params.n_layer,
         n_head=params.n_head,
         n_embd=params.n_embd,
+        activation_function="gelu_pytorch_tanh",  # GPT-2's gelu_new in one fused op, not five tensor ops
         resid_pdrop=params.dropout,
         embd_pdrop=params.dropout,
         attn_pdrop=params.dropout,
