@@ -33,7 +33,7 @@ def body(p):
             ["validation"],
             "data/episodes",
             "models/planner",
-            ALL_CRITICS,
+            CRITIC_DIRS,  # lid reads none; the same as before the stages merged
             "reports/tuning.json",
             RECORDS["main"],
         )

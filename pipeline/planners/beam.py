@@ -19,8 +19,10 @@ class GrammarTable:
     """`GroundedActionLogitsProcessor.allowed` for one prompt as rows of a mask table: each grammar state (first
     token, end only, `(`, `)`, a name, the ids of each name) is one row of 0 / -inf over the vocabulary."""
 
+    ROWS = {"first": 0, "end": 1, "open": 2, "close": 3, "names": 4}
+
     def __init__(self, processor, objects: dict[int, list[int]], vocab_size: int):
-        self.p, self.objects = processor, objects
+        self.p = processor
         rows = [processor.first, [processor.eos], [processor.open], [processor.close], list(objects) or [processor.eos]]
         self.name_row = {}
         for name, ids in objects.items():
@@ -32,23 +34,9 @@ class GrammarTable:
         self.single = [allowed[0] if len(allowed) == 1 else None for allowed in rows]
 
     def state(self, gen: list[int]) -> int:
-        """The row of the tokens allowed after `gen` (the same rule as the processor's `allowed`)."""
-        p = self.p
-        if not gen:
-            return 0
-        if gen[0] == p.done or gen[0] not in p.arity:
-            return 1
-        rest = gen[1:]
-        if rest and rest[-1] == p.eos:
-            return 1
-        k = len(rest) % 4
-        if k == 0:
-            return 1 if len(rest) // 4 >= p.arity[gen[0]] else 4
-        if k == 1:
-            return 2
-        if k == 2:
-            return self.name_row.get(rest[-2], 1)
-        return 3
+        """The row of the tokens allowed after `gen` (the processor's grammar state; an unknown name: the end)."""
+        state = self.p.state(gen)
+        return self.name_row.get(state[1], self.ROWS["end"]) if isinstance(state, tuple) else self.ROWS[state]
 
     def forced(self, state: int) -> int | None:
         """The one token a state allows, unless it is the end (that beam finishes) or there is a choice."""
@@ -99,8 +87,7 @@ def grounded_beam_search(
         running, running_scores, parent = topk_seqs[nxt], run_lp[nxt], parent_of[nxt]
 
         just = hits & top_mask
-        fin_lp = topk_lp / ((cur_len + 1 - n_prompt) ** 0.0)
-        fin_lp = fin_lp + float(bool(finished.all())) * NEG
+        fin_lp = topk_lp + float(bool(finished.all())) * NEG  # length_penalty 0: no division by the length
         fin_lp = fin_lp + float(not improvable) * NEG
         fin_lp = fin_lp + (~just).to(torch.float32) * NEG
         merged = torch.topk(torch.cat((beam_scores, fin_lp)), k=k)[1]

@@ -351,23 +351,32 @@ class GroundedActionLogitsProcessor(LogitsProcessor):
                     out.setdefault(ids[i], set()).add(ids[i + 2])
         return {k: sorted(v) for k, v in out.items()}
 
-    def allowed(self, gen: list[int], objects: dict[int, list[int]]) -> list[int]:
-        """Tokens that may come next after the generated tokens `gen`."""
+    def state(self, gen: list[int]) -> str | tuple[str, int]:
+        """Where the generated tokens `gen` are in the grammar: "first", "end", "open", "close", "names" (an
+        argument's name comes next) or ("ids", name) (an id of that name comes next)."""
         if not gen:
-            return self.first
+            return "first"
         if gen[0] == self.done or gen[0] not in self.arity:
-            return [self.eos]
+            return "end"
         rest = gen[1:]
         if rest and rest[-1] == self.eos:
-            return [self.eos]
+            return "end"
         k = len(rest) % 4  # an argument is 4 tokens: name ( id )
         if k == 0:  # between arguments
-            return [self.eos] if len(rest) // 4 >= self.arity[gen[0]] else (list(objects) or [self.eos])
+            return "end" if len(rest) // 4 >= self.arity[gen[0]] else "names"
         if k == 1:
-            return [self.open]
+            return "open"
         if k == 2:
-            return objects.get(rest[-2], [self.eos])
-        return [self.close]
+            return ("ids", rest[-2])
+        return "close"
+
+    def allowed(self, gen: list[int], objects: dict[int, list[int]]) -> list[int]:
+        """Tokens that may come next after the generated tokens `gen`."""
+        state = self.state(gen)
+        if isinstance(state, tuple):
+            return objects.get(state[1], [self.eos])
+        fixed = {"first": self.first, "end": [self.eos], "open": [self.open], "close": [self.close]}
+        return fixed[state] if state in fixed else (list(objects) or [self.eos])
 
     def __call__(self, input_ids: torch.LongTensor, scores: torch.FloatTensor) -> torch.FloatTensor:
         per_prompt = max(1, input_ids.shape[0] // len(self.objects))  # beams of one prompt are adjacent

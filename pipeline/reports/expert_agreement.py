@@ -28,6 +28,7 @@ DEFINITIONS = {
     "proposals_per_state": "mean number of proposals of the first planner call, over `states`",
 }
 _DEAD, _FAILED = "dead end", "expert failed"
+COUNTS = ("states", "top1", "in_first", "dead_ends", "expert_failures", "shown")  # what agreement_counts adds up
 
 
 def replayed_states(episode: Episode, record: dict, env: VirtualHomeEnv) -> Iterator[tuple[tuple[str, ...], dict]]:
@@ -50,7 +51,7 @@ def replayed_states(episode: Episode, record: dict, env: VirtualHomeEnv) -> Iter
 def agreement_counts(records: list[dict], episodes: dict[str, Episode], desc: str = "expert agreement") -> dict:
     """The counts behind `expert_agreement`, which add up over any split of `records` into parts."""
     env, memo = VirtualHomeEnv(), {}
-    counts = dict.fromkeys(("states", "top1", "in_first", "dead_ends", "expert_failures", "shown"), 0)
+    counts = dict.fromkeys(COUNTS, 0)
     for r in tqdm(records, desc=desc, unit="episode", mininterval=5):
         ep = episodes[r["episode_id"]]
         for executed, step in replayed_states(ep, r, env):
@@ -104,9 +105,7 @@ def expert_agreements(
     """`expert_agreement` of each job (name -> records), its records replayed in chunks over `workers`
     processes (the expert's planning is pure Python and one core's work per chunk)."""
     parts = [(name, recs[i : i + chunk]) for name, recs in jobs.items() for i in range(0, len(recs), chunk)]
-    totals = {
-        name: dict.fromkeys(("states", "top1", "in_first", "dead_ends", "expert_failures", "shown"), 0) for name in jobs
-    }
+    totals = {name: dict.fromkeys(COUNTS, 0) for name in jobs}
 
     def need(recs):
         return {r["episode_id"]: episodes[r["episode_id"]] for r in recs}
