@@ -71,8 +71,7 @@ stages:
       - pipeline/planners/flow.py
       - pipeline/planners/dagger.py
       - pipeline/agents/base.py
-      - pipeline/agents/baselines.py
-      - pipeline/agents/ddcg.py
+      - pipeline/agents/lid.py
       - pipeline/agents/rollout.py
       - data/episodes
     params:

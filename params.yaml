@@ -132,9 +132,8 @@ evaluation:
   seed: 0
   max_steps: 25
   steps_per_expert_step: 1.5  # a longer task gets 1.5x its expert plan, the same for every method
-  max_retries: 3
+  candidate_budget: 8  # distinct candidates per step, the same for every guided method
   fallback: best_rejected
-  critics_judge_stop: false  # true: DDCG, its ablations and DGAP let the critics judge the planner's top-ranked stop
   sim_feedback: true  # DDCG and DGAP read the simulator's failure of their last action (pipeline/agents/ddcg.py)
   selection: argmax
   tau_grid:

@@ -212,9 +212,9 @@ class EvaluationParams(Section):
     # An episode's limit is max(max_steps, ceil(this x its expert plan's length)), the same for every method;
     # None: max_steps alone. A fixed limit below the expert's own plan length makes an episode unsolvable.
     steps_per_expert_step: float | None = Field(gt=0)
-    max_retries: int = Field(ge=0)  # rejected proposals per step before the fallback
-    fallback: Literal["best_rejected", "stop"]
-    critics_judge_stop: bool  # the planner's top-ranked stop goes to the critics like any candidate (ddcg.py)
+    # distinct candidates a guided method may consider in one step, over all its rounds (registry.make_agent)
+    candidate_budget: int = Field(ge=1)
+    fallback: Literal["best_rejected"]  # DDCG's and DGAP's send when nothing passed (ddcg.py)
     sim_feedback: bool  # DDCG, its ablations and DGAP read their last action's simulator failure (ddcg.py)
     selection: Literal["argmax", "sample"]
     tau_grid: list[float]

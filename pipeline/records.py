@@ -75,6 +75,8 @@ def summarize(records: list[dict]) -> dict:
         failures.update(r.get("failures_by_error_type", {}))
     mean = lambda k: sum(r.get(k, 0) for r in records) / n  # noqa: E731
     asked = sum(sum(r.get("goal_counts", [])) for r in records)
+    steps = sum(r.get("steps", 0) for r in records)
+    per_step = lambda k: sum(r.get(k, 0) for r in records) / steps if steps else None  # noqa: E731
     return {
         "episodes": n,
         "sr": 100.0 * sum(bool(r["success"]) for r in records) / n,
@@ -90,6 +92,10 @@ def summarize(records: list[dict]) -> dict:
         "rejected_cf": mean("rejected_cf"),
         "rejected_cq": mean("rejected_cq"),
         "fallbacks": mean("fallbacks"),
+        "candidates_per_step": per_step("candidates_considered"),
+        "planner_calls_per_step": per_step("planner_calls"),
+        "critic_texts_per_step": per_step("critic_texts"),
+        "stops_dropped": mean("stops_dropped"),
         "planner_errors": mean("planner_errors"),
         "agent_errors": mean("agent_errors"),
         "wall_seconds": mean("wall_seconds"),

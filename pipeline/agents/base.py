@@ -3,14 +3,15 @@ way to call the planner and the critics.
 
 An agent never touches the environment. `rollout` hands it a `Turn` (fresh observation, executed
 history, the last simulator result, an opaque snapshot of the current state) and gets back a
-`Decision`: an action to send, a stop, or nothing (an idle step), optionally with a snapshot to
-restore first (Tree-Planner's backtracking). The agent fills the turn's `StepRecord` with what it
-proposed, what the critics said and what feedback it gave the planner; rollout fills in what the
-simulator did.
+`Decision`: an action to send, a stop (only open-loop methods, at the end of their program or tree), or
+nothing (an idle step), optionally with a snapshot to restore first (Tree-Planner's backtracking). The
+agent fills the turn's `StepRecord` with what it proposed, what the critics said and what feedback it gave
+the planner; rollout fills in what the simulator did.
 
 Planner calls go through `AgentBase.propose` / `propose_plan`: a call that raises, runs past
 `timeout_s`, or returns something that is not a list of candidates raises `PlannerFailure`, which
-costs the step (rollout records it with its reason) and never the run.
+costs the step (rollout records it with its reason) and never the run. `propose` never returns a stop
+to a closed-loop agent (EPISODE_END).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -36,6 +37,7 @@ from pipeline.text import render_critic_input, short_action
 STOP_WORDS = frozenset(
     {"done", "stop", "end", "finish", "finished", "task complete", "task completed", "<end>", "[end]", "eos"}
 )
+NOT_DONE = "not done: the task is not complete yet; give the next action"  # the feedback after a dropped stop
 MAX_TEXT = 300  # characters of planner text kept per proposal in the records
 TIME_FIELDS = ("wall_seconds", "planner_seconds", "critic_seconds")  # the only fields two same-seed runs may differ in
 
@@ -68,8 +70,11 @@ class ProposalRecord:
     p_feasible: float | None = None  # C_F's P(feasible), when asked
     quality: float | None = None  # C_Q's score (DGAP: its single regressor's score), when asked
     # chosen | infeasible | low_quality | low_score | not_chosen | repeat | failed_before | duplicate | stop
-    # | sent_unparsed | unused (a stop that was not top-ranked is unused too) | program | sampled | decider
+    # | sent_unparsed | unused | over_budget | program | sampled | decider | random_walk
     verdict: str = ""
+
+
+NOT_CONSIDERED = frozenset({"unused", "over_budget", "random_walk"})  # proposed, but never looked at
 
 
 @dataclass
@@ -87,9 +92,11 @@ class StepRecord:
     missing_preconditions: list[str] = field(default_factory=list)
     outcome: str = ""  # executed | failed | idle | stop | planner_error | agent_error
     reason: str = ""  # why: planner error text, fallback description, assertion recovery, backtracking
-    fallback: str | None = None  # the fallback taken when retries ran out (best_rejected / stop / none_feasible)
+    fallback: str | None = None  # what was done when no candidate passed (best_rejected / none_feasible / random_walk)
     restored: bool = False  # the agent had the simulator state restored to an earlier snapshot first (Tree-Planner)
     counts_as_step: bool = True  # False only for the final stop turn
+    candidates_considered: int = 0  # distinct candidates the method looked at (candidates_considered())
+    stops_dropped: int = 0  # stop answers a closed-loop agent dropped (EPISODE_END)
     planner_calls: int = 0
     tokens_in: int = 0
     tokens_out: int = 0
@@ -112,9 +119,7 @@ class EpisodeRecord:
     n_sent: int = 0  # actions sent to the simulator (denominator of step-level Exec)
     n_executed: int = 0
     any_failure: bool = False  # some sent action failed (episode-level Exec counts episodes without one)
-    stop_reason: str = (
-        ""  # goal | planner_stop | step_limit | retries_exhausted | no_feasible_action | plan_end | tree_exhausted
-    )
+    stop_reason: str = ""  # goal | step_limit; open loop also plan_end | tree_exhausted | planner_stop
     failures_by_error_type: dict[str, int] = field(default_factory=dict)
     planner_calls: int = 0
     tokens_in: int = 0
@@ -126,6 +131,8 @@ class EpisodeRecord:
     rejected_cf: int = 0  # proposals C_F rejected
     rejected_cq: int = 0  # proposals C_Q (or DGAP's regressor) rejected
     fallbacks: int = 0
+    candidates_considered: int = 0  # summed over the steps
+    stops_dropped: int = 0
     goal_progress: list[int] = field(default_factory=list)  # per predicate, at the end
     goal_counts: list[int] = field(default_factory=list)  # per predicate, how many it asks for
     planner_seconds: float = 0.0
@@ -166,6 +173,12 @@ class EpisodeRecord:
             return x
 
         return strip(self.to_dict())
+
+
+def candidates_considered(step: StepRecord) -> int:
+    """The distinct candidates (by action, else by text) a step's agent looked at: every proposal but those it
+    never looked at (NOT_CONSIDERED); a repeat or duplicate of one is the same candidate."""
+    return len({p.action or "text:" + p.text.strip() for p in step.proposals if p.verdict not in NOT_CONSIDERED})
 
 
 def proposal_record(c: Candidate, attempt: int) -> ProposalRecord:
@@ -299,7 +312,9 @@ class AgentBase:
         goal_classes: set[str] | None = None,
         history=None,
         observation: Observation | None = None,
+        allow_stop: bool = False,
     ) -> PlannerContext:
+        """The planner's context for this turn; `allow_stop` only for an open-loop plan (EPISODE_END)."""
         ep = self.episode
         return PlannerContext(
             goal=goal if goal is not None else ep.goal,
@@ -308,6 +323,7 @@ class AgentBase:
             history=list(turn.history if history is None else history),
             feedback=list(feedback),
             goal_classes=set(goal_classes if goal_classes is not None else ep.goal_classes()),
+            allow_stop=allow_stop,
         )
 
     # -- the planner, guarded ---------------------------------------------------------------
@@ -359,7 +375,25 @@ class AgentBase:
         return usable
 
     def propose(self, ctx: PlannerContext, n: int, rec: StepRecord) -> list[Candidate]:
-        return self._call(lambda: self.planner.propose(ctx, n), ctx, rec, "propose")
+        """Up to n candidates. Where the stop is not offered (`ctx.allow_stop` False) a stop answer is dropped,
+        and a reply of nothing else is asked again once with the NOT_DONE feedback (a planner whose decoding
+        honours `allow_stop`, like the local policy, never needs it)."""
+        cands = self._call(lambda: self.planner.propose(ctx, n), ctx, rec, "propose")
+        if ctx.allow_stop:
+            return cands
+        actions = self._drop_stops(cands, rec)
+        if not actions:
+            again = replace(ctx, feedback=[*ctx.feedback, NOT_DONE])
+            actions = self._drop_stops(self._call(lambda: self.planner.propose(again, n), again, rec, "propose"), rec)
+        if not actions:
+            raise PlannerFailure("only_stop", "the planner answered only that the task is done, twice")
+        return actions
+
+    @staticmethod
+    def _drop_stops(cands: list[Candidate], rec: StepRecord) -> list[Candidate]:
+        kept = [c for c in cands if not is_stop(c)]
+        rec.stops_dropped += len(cands) - len(kept)
+        return kept
 
     def propose_plan(self, ctx: PlannerContext, max_steps: int, rec: StepRecord) -> list[Candidate]:
         return self._call(lambda: self.planner.propose_plan(ctx, max_steps), ctx, rec, "propose_plan")
@@ -401,19 +435,13 @@ class AgentBase:
         raise NotImplementedError
 
 
-STOP_RULE = (
-    "In every proposal round of every method and ablation, a stop signal that is the planner's top-ranked "
-    "proposal ends the episode and a stop ranked lower is dropped from the candidates; no critic judges, vetoes "
-    "or passes a stop. Success is checked after every executed step, and the step limit is the same for all."
+EPISODE_END = (
+    "An episode ends when the goal holds or at the step limit, the same for every method and ablation; nothing "
+    "else ends it. A closed-loop method is never offered the planner's stop (the local policy's decoding masks "
+    "it; a chat model's stop answer is dropped and asked again): success is checked after every step, so an "
+    "online stop can only be premature, and LID, whose protocol this is, has no stop. The open-loop methods "
+    "(ProgPrompt, Tree-Planner) end where their program or action tree ends, as their papers define them."
 )
-
-
-def stop_decision(precs: list[ProposalRecord]) -> Decision:
-    """STOP_RULE, for a round whose top-ranked proposal is the stop signal: the episode ends."""
-    precs[0].verdict = "stop"
-    for p in precs[1:]:
-        p.verdict = "unused"
-    return Decision(stop="planner_stop", reason="the planner's top-ranked proposal is its stop signal")
 
 
 def send_top(c: Candidate) -> Action | str:

@@ -1,4 +1,5 @@
-"""The Table 2 baselines on the same Planner interface, episodes and step limit as DDCG.
+"""The Table 2 baselines on the same Planner interface, episodes and step limit as DDCG (LID alone:
+pipeline.agents.lid; LID with its check: pipeline.agents.lid_checked).
 
 Several originals are defined by their prompts (ProgPrompt's program prompt with assertions,
 Tree-Planner's plan-sampling and grounded-deciding prompts, MLDT's three-level prompts, Inner
@@ -23,9 +24,8 @@ from pipeline.agents.base import (
     is_stop,
     proposal_record,
     send_top,
-    stop_decision,
 )
-from pipeline.agents.ddcg import STOP_KEY, Entry, GuidedAgent
+from pipeline.agents.ddcg import Entry, GuidedAgent
 from pipeline.env.actions import Action
 from pipeline.env.goals import RELATIONS, Goal, Predicate
 from pipeline.planners.base import Candidate
@@ -43,39 +43,16 @@ def _key(c: Candidate) -> str:
 
 
 # ---------------------------------------------------------------------------------------------
-class LIDAgent(AgentBase):
-    """LID-style: the LM policy alone (Li et al. 2022's fine-tuned LM policy).
-
-    Each step the planner's most probable proposal is sent as it is, unparsable text included (the
-    simulator's parser rejects it: an infeasible step). The next step sees a fresh observation and
-    the executed history; failures are not fed back, so a deterministic policy that fails once at a
-    state fails again there. Differences: LID's active data gathering (ADG) and its pretrained
-    GPT-2 initialisation are not reproduced; the policy is whatever planner is plugged in."""
-
-    method = "lid"
-
-    def act(self, turn: Turn, rec: StepRecord) -> Decision:
-        cands = self.propose(self.context(turn), 1, rec)
-        precs = _record(rec, cands)
-        if is_stop(cands[0]):
-            return stop_decision(precs)
-        for p in precs[1:]:
-            p.verdict = "unused"
-        precs[0].verdict = "chosen" if cands[0].action is not None else "sent_unparsed"
-        return Decision(action=send_top(cands[0]))
-
-
-# ---------------------------------------------------------------------------------------------
 class InnerMonologueAgent(AgentBase):
     """Inner Monologue (Huang et al. 2022): closed loop with the simulator's success/failure feedback.
 
     After a failed action, "failed: <action>: <simulator message>" goes into ctx.feedback for the
     next proposals and stays there until an action executes (the state changes). The chat
     backends' replanning template shows it to the model. The local policy cannot read text, so
-    (`exclude_failed`) the agent asks for `n_candidates` and sends the most probable one that has
-    not already failed at this state: what the feedback tells a reader. Differences: no scene
-    descriptor or human feedback (only success detection, from the simulator, not a learned
-    detector); failures only, no "success" messages."""
+    (`exclude_failed`) after a failure the agent asks for `n_candidates` (the candidate budget) and sends
+    the most probable one that has not already failed at this state: what the feedback tells a reader.
+    Differences: no scene descriptor or human feedback (only success detection, from the simulator, not a
+    learned detector); failures only, no "success" messages."""
 
     method = "inner_monologue"
 
@@ -96,14 +73,12 @@ class InnerMonologueAgent(AgentBase):
         n = self.n if (failed and self.exclude_failed) else 1
         cands = self.propose(self.context(turn, self._memory.notes), n, rec)
         precs = _record(rec, cands)
-        if is_stop(cands[0]):
-            return stop_decision(precs)
         pick = 0
         if self.exclude_failed:
-            fresh = [i for i, c in enumerate(cands) if not is_stop(c) and _key(c) not in failed]
+            fresh = [i for i, c in enumerate(cands) if _key(c) not in failed]
             pick = fresh[0] if fresh else 0
             for i in range(pick):
-                precs[i].verdict = "repeat" if _key(cands[i]) in failed else "unused"
+                precs[i].verdict = "repeat"
         precs[pick].verdict = "chosen" if cands[pick].action is not None else "sent_unparsed"
         for p in precs[pick + 1 :]:
             p.verdict = "unused"
@@ -120,9 +95,9 @@ class DGAPAgent(GuidedAgent):
     undifferentiated feedback, "low score (x.x < thr): <action>", that does not say whether the action
     was impossible or merely poor. DGAP's paper leaves the choice among passing candidates open, so it
     takes DDCG's: Eq. 3 with its one score in place of C_Q, argmax of log pi_llm(a) + score(a)/beta, with
-    DDCG's beta. Everything else is DDCG's too: candidate budget, rounds, widening, simulator feedback,
-    the stop rule and the fallback ('best_rejected': the highest-scored rejected proposal, since DGAP has
-    no hard constraint). So Table 2's DGAP row differs from DDCG in one thing: one confounded score
+    DDCG's beta. Everything else is DDCG's too: candidate budget, rounds, simulator feedback, the episode
+    end and the fallback ('best_rejected': the highest-scored rejected proposal, since DGAP has no hard
+    constraint). So Table 2's DGAP row differs from DDCG in one thing: one confounded score
     instead of two decoupled ones. Differences from the original: its discriminator is trained on its
     own LLM-generated data and its score is shown to the LLM in the prompt; here the score reaches the
     planner as the feedback string."""
@@ -146,7 +121,6 @@ class DGAPAgent(GuidedAgent):
         return e.logprob + e.quality / self.beta
 
     def fallback_pick(self, rejected):
-        rejected = [e for e in rejected if e.key != STOP_KEY]  # a stop the score rejected is never the fallback
         if not rejected:
             return None, "every proposal had failed before at this state"
         best = max(rejected, key=lambda e: (e.quality, e.logprob, -e.order))
@@ -169,11 +143,11 @@ class ProgPromptAgent(AgentBase):
     As in the original (NVlabs/progprompt-vh, scripts/utils_execute.py), an assertion is checked
     against the current observed state just before its line, and a failed one runs its else-branch
     before the line. Each assertion fires at most once per line (a recovery that fails does not
-    loop). Recovery actions are sent to the simulator and cost steps. The program's stop line is
-    the planner's stop (STOP_RULE, at the end of its program): the episode stops ('plan_end') when
-    the program ends. Differences: the original's LLM writes the assertions into its program and an
-    LLM answers them from a state description; here they are generated from these templates and
-    answered from the LID-style partial view. With the `local` policy this method is not run
+    loop). Recovery actions are sent to the simulator and cost steps. The program is open loop, so
+    it ends where the program ends ('plan_end', at its stop line or its last line; EPISODE_END).
+    Differences: the original's LLM writes the assertions into its program and an LLM answers them from a
+    state description; here they are generated from these templates and answered from the LID-style partial
+    view. With the `local` policy this method is not run
     (registry.needs_llm_backend): a program written open loop by a policy that cannot imagine the
     effect of its own actions ends after a few lines."""
 
@@ -229,7 +203,7 @@ class ProgPromptAgent(AgentBase):
     def act(self, turn: Turn, rec: StepRecord) -> Decision:
         if self._program is None:
             limit = turn.steps_left if self.max_plan_steps is None else min(turn.steps_left, self.max_plan_steps)
-            cands = self.propose_plan(self.context(turn), limit, rec)
+            cands = self.propose_plan(self.context(turn, allow_stop=True), limit, rec)
             precs = _record(rec, cands)
             program = []
             for c, p in zip(cands, precs):
@@ -301,7 +275,7 @@ class TreePlannerAgent(AgentBase):
     actions is possible only in simulation (`restore_on_backtrack=False` turns it off: backtracking
     then only reaches siblings at the current state, then re-samples). The paper samples N = 50
     plans (N = 25 too) per task; `n_plans` defaults to that, and params' `tree_planner_plans` sets it.
-    A leaf of the tree is the sampled plans' stop (STOP_RULE, at the end of the plan). With the
+    A leaf of the tree is where a sampled plan ended, at its stop (open loop; EPISODE_END). With the
     `local` policy this method is not run (registry.needs_llm_backend): plans sampled open loop by a
     policy that cannot imagine the effect of its own actions end after a few actions."""
 
@@ -343,7 +317,7 @@ class TreePlannerAgent(AgentBase):
             for _ in range(min(self.max_plan_len, turn.steps_left)):
                 h = tuple(hist)
                 if h not in memo:
-                    memo[h] = self.propose(self.context(turn, history=hist), self.n, rec)
+                    memo[h] = self.propose(self.context(turn, history=hist, allow_stop=True), self.n, rec)
                     for p in _record(rec, memo[h], attempt=len(memo) - 1):
                         p.verdict = "sampled"
                 cands = memo[h]
@@ -431,8 +405,8 @@ class MLDTAgent(AgentBase):
     predicates (`_subgoal_order`). Task level: the planner gets one sub-goal at a time as
     ctx.goal / ctx.goal_text / ctx.goal_classes (e.g. "put 2 plate inside the dishwasher(150)") and
     proposes actions step by step with fresh observations; the agent moves on to the next sub-goal
-    when Predicate.holds says the current one holds. The planner's stop follows STOP_RULE like every
-    other method's: its top-ranked stop ends the episode, under whichever sub-goal it was asked about.
+    when Predicate.holds says the current one holds. The episode ends as every closed-loop method's
+    (EPISODE_END): the planner is not offered a stop.
     With a one-predicate goal the decomposition is the identity and MLDT is the planner alone (LID).
     Differences: the original decomposes with LLM prompts at all three levels and writes each task's
     action plan open loop; here the goal and task levels are rule-based (the local policy cannot be
@@ -463,8 +437,6 @@ class MLDTAgent(AgentBase):
         rec.goal_text = ctx.goal_text
         cands = self.propose(ctx, 1, rec)
         precs = _record(rec, cands)
-        if is_stop(cands[0]):
-            return stop_decision(precs)
         for p in precs[1:]:
             p.verdict = "unused"
         precs[0].verdict = "chosen" if cands[0].action is not None else "sent_unparsed"

@@ -1,6 +1,6 @@
 """DDCG online planning (paper §3.4, Algorithm 1) with the Eq. 3 selection (§3.1), and its ablations.
 
-Per step, up to 1 + max_retries proposal rounds:
+Per step, proposal rounds until the step's candidate budget is spent:
   1. the planner proposes n candidates (most probable first, with log pi_llm);
   2. C_F: a candidate with p_feasible < feasibility_threshold is rejected, and
      "infeasible: <action>" goes back to the planner (ctx.feedback);
@@ -13,35 +13,30 @@ safe set and then τ on its choice) means a candidate that passes both checks is
 a better-weighted one failed τ; Eq. 3's support is still the safe set, as Lemma 3.1 requires.
 
 Choices the paper leaves open, stated:
+  - The candidate budget (params `evaluation.candidate_budget`, the same for every guided method): at most
+    that many distinct candidates are considered in one step, over all its rounds; a round asks for
+    min(n, what is left) and the rounds end when the budget is spent or a round brings nothing new.
   - Feedback accumulates over the rounds of one step and is cleared when the step ends.
   - A proposal already rejected at this step is not scored again (same state, same verdict).
   - Reconsidering: a chat model reads the feedback and proposes something else; the local
     policy cannot read text, but it drops the actions named in ctx.feedback from its beam
-    (pipeline.planners.local), so each round brings new candidates. For a planner that does
-    neither, `widen_on_retry=True` makes round k ask for n*(k+1) candidates (off by default).
+    (pipeline.planners.local), so each round brings new candidates.
   - Duplicate candidates (same parsed action, different text) are one action with
     pi(a) = sum of their probabilities.
   - Unparsable candidates go to the critics as raw text (C_F is trained on syntax-breaking
     negatives, §3.3); if a critic lets one through, the simulator's parser rejects it.
-  - The planner's stop signal (pipeline.agents.base.STOP_RULE): in any proposal round, a stop as the
-    planner's top-ranked proposal ends the episode; a stop ranked lower is dropped from the candidates.
-    With `judge_stop` (params `evaluation.critics_judge_stop`) the top-ranked stop is instead a candidate
-    the critics judge like any other (they are trained on stop rows: the expert's where the goal holds,
-    premature ones below it): it ends the episode only if it passes and Eq. 3 chooses it; rejected, it gets
-    its feedback line, is not judged again at this step, and the fallback never picks it.
+  - The episode ends as LID's does (pipeline.agents.base.EPISODE_END): the planner is never offered a stop.
   - The simulator's answer (`sim_feedback`, on by default, for DDCG, its ablations and DGAP alike):
     the critics judge before execution, but a closed-loop agent also sees whether what it sent
     executed. After a failure, "failed: <action>: <simulator message>" joins the feedback of the
     next steps and the failed action is not proposed to the critics or sent again until an action
     executes: a failed action leaves the state unchanged, so it would fail again. Without this, a
     deterministic planner that gets one action past C_F wrongly re-sends it until the step limit.
-  - Fallback when the rounds run out (`fallback`):
+  - When the budget is spent and nothing passed (`fallback`):
       'best_rejected': send the rejected proposal that C_F passed with the highest C_Q score
         (ties: higher pi_llm). A proposal C_F rejected is never sent (d = 0 in Eq. 1): if C_F
-        passed none, the step is idle (nothing sent, a step spent); after `patience` idle steps
-        in a row the episode stops with 'no_feasible_action'.
-      'stop': the episode stops with 'retries_exhausted'.
-Ablations, each removing exactly its component (same rounds, stop rule, fallback rule and step limit):
+        passed none, the step is idle (nothing sent, a step spent).
+Ablations, each removing exactly its component (same budget, rounds, fallback rule and step limit):
 use_cf=False (w/o C_F: every candidate counts as C_F-passed; τ filter and Eq. 3 over all of them);
 use_cq=False (w/o C_Q: Eq. 3 without its C_Q term, i.e. the most probable safe candidate; nothing is
 C_Q-rejected, so the fallback finds no C_F-passed reject); sim_feedback=False (`ddcg_no_sim`: the
@@ -61,10 +56,8 @@ from pipeline.agents.base import (
     ProposalRecord,
     StepRecord,
     Turn,
-    is_stop,
     proposal_record,
     send_top,
-    stop_decision,
 )
 from pipeline.planners.base import Candidate, PlannerContext
 
@@ -83,12 +76,7 @@ class Entry:
     passed_cf: bool = True
 
 
-STOP_KEY = "stop"
-
-
 def _key(c: Candidate) -> str:
-    if is_stop(c):
-        return STOP_KEY
     return c.action.script() if c.action is not None else "text:" + c.text.strip()
 
 
@@ -100,33 +88,26 @@ class GuidedAgent(AgentBase):
         planner,
         *,
         n_candidates: int = 4,
-        max_retries: int = 5,
+        budget: int = 8,
         fallback: str = "best_rejected",
         selection: str = "argmax",
-        widen_on_retry: bool = False,
-        patience: int = 2,
         sim_feedback: bool = True,
-        judge_stop: bool = False,
         timeout_s: float | None = None,
     ):
         super().__init__(planner, timeout_s=timeout_s)
-        if fallback not in ("best_rejected", "stop"):
-            raise ValueError(f"fallback must be 'best_rejected' or 'stop', got {fallback!r}")
+        if fallback != "best_rejected":
+            raise ValueError(f"fallback must be 'best_rejected', got {fallback!r}")
         if selection not in ("argmax", "sample"):
             raise ValueError(f"selection must be 'argmax' or 'sample', got {selection!r}")
-        if n_candidates < 1 or max_retries < 0 or patience < 1:
-            raise ValueError("need n_candidates >= 1, max_retries >= 0, patience >= 1")
-        self.n, self.max_retries, self.fallback = n_candidates, max_retries, fallback
-        self.selection, self.widen, self.patience = selection, widen_on_retry, patience
+        if n_candidates < 1 or budget < 1:
+            raise ValueError("need n_candidates >= 1 and budget >= 1")
+        self.n, self.budget, self.fallback, self.selection = n_candidates, budget, fallback, selection
         self.sim_feedback = bool(sim_feedback)
-        self.judge_stop = bool(judge_stop)
-        self._idle = 0
         self._sent: Candidate | None = None
         self._memory = FailureMemory()  # stays empty without sim_feedback
 
     def reset(self, episode, rng):
         super().reset(episode, rng)
-        self._idle = 0
         self._sent, self._memory = None, FailureMemory()
 
     def _read_result(self, turn: Turn) -> None:
@@ -175,62 +156,53 @@ class GuidedAgent(AgentBase):
     def act(self, turn: Turn, rec: StepRecord) -> Decision:
         self._read_result(turn)
         feedback: list[str] = list(self._memory.notes)
-        seen: set[str] = set()
+        considered: set[str] = set()  # every distinct candidate this step, whatever its verdict
         rejected: list[Entry] = []
-        for attempt in range(self.max_retries + 1):
+        attempt = 0
+        while len(considered) < self.budget:
             ctx = self.context(turn, feedback)
-            cands = self.propose(ctx, self.n * (attempt + 1) if self.widen else self.n, rec)
+            cands = self.propose(ctx, min(self.n, self.budget - len(considered)), rec)
             precs = [proposal_record(c, attempt) for c in cands]
             rec.proposals.extend(precs)
-            if is_stop(cands[0]) and not self.judge_stop:  # STOP_RULE: the top-ranked stop ends the episode
-                return stop_decision(precs)
+            attempt += 1
             pool: dict[str, Entry] = {}
-            for i, (c, p) in enumerate(zip(cands, precs)):
+            before = len(considered)
+            for c, p in zip(cands, precs):
                 key = _key(c)
-                if is_stop(c) and (i > 0 or not self.judge_stop):  # a stop ranked lower is dropped, unjudged
-                    p.verdict = "unused"
-                elif key in self._memory.keys:
-                    p.verdict = "failed_before"
-                elif key in seen:
-                    p.verdict = "repeat"
-                elif key in pool:
+                if key in pool:
                     p.verdict = "duplicate"
                     pool[key].logprob = float(np.logaddexp(pool[key].logprob, c.logprob))
+                elif key in considered:
+                    p.verdict = "repeat"
+                elif len(considered) >= self.budget:
+                    p.verdict = "over_budget"
+                elif key in self._memory.keys:
+                    p.verdict = "failed_before"
+                    considered.add(key)
                 else:
                     pool[key] = Entry(key, c, p, float(c.logprob), len(pool))
+                    considered.add(key)
+            if len(considered) == before:  # the planner has nothing new for this state
+                break
             if not pool:
                 continue
             entries = list(pool.values())
             accepted, fb = self.judge(ctx, entries, rec)
-            seen.update(pool)
             if accepted:
                 chosen = self.select(accepted)
                 for e in accepted:
                     e.rec.verdict = "chosen" if e is chosen else "not_chosen"
-                self._idle = 0
-                if is_stop(chosen.cand):  # judge_stop: the critics passed the planner's top-ranked stop
-                    chosen.rec.verdict = "stop"
-                    return Decision(stop="planner_stop", reason="the critics passed the planner's top-ranked stop")
                 return self._send(chosen.cand)
             rejected.extend(entries)
             feedback.extend(f for f in fb if f not in feedback)
 
-        # every round rejected: the stated fallback
-        if self.fallback == "stop":
-            rec.fallback = "stop"
-            return Decision(
-                stop="retries_exhausted", reason=f"{self.max_retries + 1} proposal rounds rejected; fallback 'stop'"
-            )
+        # the budget is spent and nothing passed: the stated fallback
         pick, why = self.fallback_pick(rejected)
         if pick is None:
             rec.fallback = "none_feasible"
-            self._idle += 1
-            if self._idle >= self.patience:
-                return Decision(stop="no_feasible_action", reason=f"{why}; {self._idle} idle steps in a row")
             return Decision(reason=why)
         rec.fallback = "best_rejected"
-        self._idle = 0
-        return self._send(pick.cand, f"retries exhausted; fallback sends {why}: {self.action_text(pick.cand)}")
+        return self._send(pick.cand, f"nothing passed; fallback sends {why}: {self.action_text(pick.cand)}")
 
 
 class DDCGAgent(GuidedAgent):
@@ -292,7 +264,7 @@ class DDCGAgent(GuidedAgent):
     def fallback_pick(self, rejected):
         if not rejected:
             return None, "every proposal had failed before at this state"
-        eligible = [e for e in rejected if e.passed_cf and e.quality is not None and e.key != STOP_KEY]
+        eligible = [e for e in rejected if e.passed_cf and e.quality is not None]
         if not eligible:
             return None, "no proposal passed C_F, and a C_F-rejected action is never sent"
         best = max(eligible, key=lambda e: (e.quality, e.logprob, -e.order))

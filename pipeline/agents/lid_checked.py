@@ -13,7 +13,9 @@ Here: the check is the simulator's own precondition check from the current state
 hand-written copy of it), plus LID's refusal of a walk to an object already close. The policy's top proposal is
 checked first, then its `n_candidates`-wide beam in order (a deterministic stand-in for resampling), then
 random walks to a room or a visible object (LID's random valid action, restricted to the one verb that needs
-no precondition). The stop rule is the common one (base.STOP_RULE): a top-ranked stop ends the episode.
+no precondition). The beam is as wide as the candidate budget (`n_candidates`), so at most that many distinct
+proposals are checked in a step; the random walk is the fallback, counted in `fallbacks`. Like LID's own
+loop, the episode ends only when the goal holds or at the step limit (base.EPISODE_END).
 """
 
 from __future__ import annotations
@@ -23,10 +25,8 @@ from pipeline.agents.base import (
     Decision,
     StepRecord,
     Turn,
-    is_stop,
     proposal_record,
     send_top,
-    stop_decision,
 )
 from pipeline.agents.baselines import _key
 from pipeline.env.actions import Action
@@ -74,8 +74,6 @@ class LIDCheckedAgent(AgentBase):
         first = self.propose(ctx, 1, rec)
         precs = [proposal_record(c, 0) for c in first]
         rec.proposals.extend(precs)
-        if is_stop(first[0]):
-            return stop_decision(precs)
         for p in precs[1:]:
             p.verdict = "unused"
         if self.passes(first[0], turn):
@@ -87,12 +85,13 @@ class LIDCheckedAgent(AgentBase):
         wprecs = [proposal_record(c, 1) for c in wide]
         rec.proposals.extend(wprecs)
         for p in wprecs:
-            p.verdict = "unused"  # what is left after the chosen one, and any stop
+            p.verdict = "unused"  # what is left after the chosen one
         for c, p in zip(wide, wprecs):
-            if is_stop(c):
-                continue
             if _key(c) in tried:
                 p.verdict = "duplicate"
+                continue
+            if len(tried) >= self.n:  # the top proposal came from outside this beam: the budget is spent
+                p.verdict = "over_budget"
                 continue
             tried.add(_key(c))
             if self.passes(c, turn):
@@ -102,6 +101,8 @@ class LIDCheckedAgent(AgentBase):
         walk = self._random_walk(turn)
         if walk is not None:
             rec.proposals.append(proposal_record(Candidate(str(walk), walk), 2))
-            rec.proposals[-1].verdict = "sampled"
+            rec.proposals[-1].verdict = "random_walk"
+            rec.fallback = "random_walk"
             return Decision(action=walk, reason=f"no proposal of {self.n} passed LID's check: a random valid walk")
+        rec.fallback = "sent_top"
         return Decision(action=send_top(first[0]), reason="nothing passed LID's check")

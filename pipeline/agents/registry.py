@@ -6,12 +6,12 @@ from pipeline.agents.base import Agent
 from pipeline.agents.baselines import (
     DGAPAgent,
     InnerMonologueAgent,
-    LIDAgent,
     MLDTAgent,
     ProgPromptAgent,
     TreePlannerAgent,
 )
 from pipeline.agents.ddcg import DDCGAgent
+from pipeline.agents.lid import LIDAgent
 from pipeline.agents.lid_checked import LIDCheckedAgent
 from pipeline.agents.oracle import OracleDDCGAgent
 
@@ -87,11 +87,13 @@ def make_agent(
     planner: a pipeline.planners.base.Planner. critics: {'feasibility': C_F, 'quality': C_Q,
     'quality_progress': C_Q on progress labels, 'dgap': DGAP's regressor}, only those the method uses are
     required (ddcg_oracle uses none: it builds its own). params: the evaluation
-    section (pipeline.config.EvaluationParams) or the whole Params: max_retries, fallback,
-    selection, sim_feedback, feasibility_threshold; planner_timeout_s where present; num_candidates from
-    params.planner when the whole Params is given (else n_candidates, default 4).
+    section (pipeline.config.EvaluationParams) or the whole Params: candidate_budget, fallback,
+    selection, sim_feedback, feasibility_threshold; planner_timeout_s where present; num_candidates (a proposal
+    round's width) from params.planner when the whole Params is given (else n_candidates, default 4).
+    The candidate budget bounds every guided method's distinct candidates per step: DDCG, its ablations, the
+    oracle and DGAP over their rounds, LID with its check over its beam, Inner Monologue after a failure.
     tau, beta (DDCG; DGAP's Eq. 3 uses the same beta) and dgap_threshold (DGAP, default tau) are chosen on
-    validation by the caller. Every method ends an episode by base.STOP_RULE.
+    validation by the caller. Every method ends an episode by base.EPISODE_END.
     method_kwargs go to the agent's constructor (e.g. n_plans for tree_planner).
     """
     if method not in METHODS:
@@ -106,22 +108,22 @@ def make_agent(
     timeout = timeout_s if timeout_s is not None else getattr(ev, "planner_timeout_s", None)
     tau = DEFAULT_TAU if tau is None else float(tau)
     beta = DEFAULT_BETA if beta is None else float(beta)
+    budget = int(ev.candidate_budget)
     guided = dict(
-        n_candidates=n,
-        max_retries=ev.max_retries,
+        n_candidates=min(n, budget),
+        budget=budget,
         fallback=ev.fallback,
         selection=ev.selection,
         sim_feedback=ev.sim_feedback,
-        judge_stop=ev.critics_judge_stop,
         timeout_s=timeout,
     )
 
     if method == "lid":
         return LIDAgent(planner, timeout_s=timeout, **method_kwargs)
     if method == "lid_checked":
-        return LIDCheckedAgent(planner, n_candidates=2 * n, timeout_s=timeout, **method_kwargs)
+        return LIDCheckedAgent(planner, n_candidates=budget, timeout_s=timeout, **method_kwargs)
     if method == "inner_monologue":
-        return InnerMonologueAgent(planner, n_candidates=n, timeout_s=timeout, **method_kwargs)
+        return InnerMonologueAgent(planner, n_candidates=budget, timeout_s=timeout, **method_kwargs)
     if method == "dgap":
         return DGAPAgent(
             planner,

@@ -1,6 +1,7 @@
 """One episode: the one place where an agent and the environment meet.
 
-The episode goes on until the goal holds, the agent stops, or `max_steps` turns have cost a step.
+The episode goes on until the goal holds or `max_steps` turns have cost a step (base.EPISODE_END); only an
+open-loop agent stops it earlier, at the end of its program.
 A turn costs a step when it sends an action (a failed action leaves the state unchanged), when the
 planner raised, hung past its timeout or returned garbage (recorded with the reason), and when a
 critic-guided agent found nothing it may send (an idle step). The agent's final stop turn is
@@ -16,7 +17,16 @@ from collections import Counter
 
 import numpy as np
 
-from pipeline.agents.base import Agent, Decision, EpisodeRecord, PlannerFailure, Snapshot, StepRecord, Turn
+from pipeline.agents.base import (
+    Agent,
+    Decision,
+    EpisodeRecord,
+    PlannerFailure,
+    Snapshot,
+    StepRecord,
+    Turn,
+    candidates_considered,
+)
 from pipeline.env.actions import Action
 from pipeline.env.environment import StepResult, VirtualHomeEnv
 from pipeline.env.parser import ActionParseError, parse_action
@@ -113,6 +123,7 @@ def rollout(episode, agent: Agent, max_steps: int, seed: int, *, env: VirtualHom
             else:
                 srec.outcome = "idle"
 
+        srec.candidates_considered = candidates_considered(srec)
         srec.wall_seconds = time.perf_counter() - t0
         rec.step_records.append(srec)
         turn_index += 1
@@ -133,6 +144,8 @@ def rollout(episode, agent: Agent, max_steps: int, seed: int, *, env: VirtualHom
         rec.rejected_cf += sum(p.verdict == "infeasible" for p in s.proposals)
         rec.rejected_cq += sum(p.verdict in ("low_quality", "low_score") for p in s.proposals)
         rec.fallbacks += s.fallback is not None
+        rec.candidates_considered += s.candidates_considered
+        rec.stops_dropped += s.stops_dropped
     rec.success = episode.goal.holds(env.state)
     rec.goal_progress = [min(p.progress(env.state), p.count) for p in episode.goal.predicates]
     rec.goal_counts = [p.count for p in episode.goal.predicates]

@@ -82,7 +82,7 @@ def tune_flow(
     """Choose tau (C_Q threshold), then beta (Eq. 3 temperature), then C_F's threshold, one after the other, by
     DDCG's SR on validation episodes (ties broken by goal progress); tau and beta are searched at
     params.evaluation.feasibility_threshold. DGAP's threshold gets its own search on its own grid, at the tuned
-    beta that its Eq. 3 shares with DDCG. No stop bar is tuned: the stop rule is the same for all (STOP_RULE).
+    beta that its Eq. 3 shares with DDCG. The episode end is the same for all (EPISODE_END).
     Every setting's episodes run on one pool of workers, so the planner's and critics' caches of a state that two
     settings reach serve both."""
     ev = params.evaluation

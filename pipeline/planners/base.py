@@ -18,6 +18,9 @@ class PlannerContext:
     history: list[str] = field(default_factory=list)  # executed actions so far, short form (pipeline.text.short_action)
     feedback: list[str] = field(default_factory=list)  # why the last proposals at this step were rejected
     goal_classes: set[str] = field(default_factory=set)
+    # False: the planner is not offered the stop. Closed-loop agents ask so (an episode ends only when the goal
+    # holds or at the step limit); an open-loop program or sampled plan still ends at its stop.
+    allow_stop: bool = True
 
 
 @dataclass

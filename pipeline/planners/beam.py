@@ -21,9 +21,15 @@ class GrammarTable:
 
     ROWS = {"first": 0, "end": 1, "open": 2, "close": 3, "names": 4}
 
-    def __init__(self, processor, objects: dict[int, list[int]], vocab_size: int):
+    def __init__(self, processor, objects: dict[int, list[int]], vocab_size: int, allow_stop: bool = True):
         self.p = processor
-        rows = [processor.first, [processor.eos], [processor.open], [processor.close], list(objects) or [processor.eos]]
+        rows = [
+            processor.first_tokens(allow_stop),
+            [processor.eos],
+            [processor.open],
+            [processor.close],
+            list(objects) or [processor.eos],
+        ]
         self.name_row = {}
         for name, ids in objects.items():
             self.name_row[name] = len(rows)

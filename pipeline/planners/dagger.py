@@ -16,7 +16,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from pipeline.agents.baselines import LIDAgent
+from pipeline.agents.lid import LIDAgent
 from pipeline.agents.rollout import _executed_as, rollout
 from pipeline.env.environment import VirtualHomeEnv
 from pipeline.planners.base import PlannerContext

@@ -322,7 +322,14 @@ class GroundedActionLogitsProcessor(LogitsProcessor):
     end-of-sequence after the first argument of `putin` more often than not.
     """
 
-    def __init__(self, tokenizer, prompts: list[list[int]], prompt_len: int, visible: list[set[int]] | None = None):
+    def __init__(
+        self,
+        tokenizer,
+        prompts: list[list[int]],
+        prompt_len: int,
+        visible: list[set[int]] | None = None,
+        allow_stop: bool = True,
+    ):
         vocab = tokenizer.get_vocab()
         self.id_of = {i: int(t) for t, i in vocab.items() if t.isdigit()}
         self.eos = tokenizer.eos_token_id
@@ -330,12 +337,16 @@ class GroundedActionLogitsProcessor(LogitsProcessor):
         # in the prompt an id may be closed by `)[` or `)]` (the pre-tokenizer keeps punctuation runs together)
         self.closers = {i for t, i in vocab.items() if t.startswith(")")}
         self.arity = {vocab[v.lower()]: n for v, n in ARITY.items() if v.lower() in vocab}
-        self.first = sorted(set(self.arity) | ({vocab[DONE_TEXT]} if DONE_TEXT in vocab else set()))
         self.done = vocab.get(DONE_TEXT)
+        self.first = self.first_tokens(allow_stop)
         self.prompt_len = prompt_len
         # per prompt: name token -> id tokens (only ids the agent can see now, when `visible` is given:
         # the goal names its targets by id wherever they are, and the expert walks to a room first)
         self.objects = [self.objects_in(p, visible[k] if visible else None) for k, p in enumerate(prompts)]
+
+    def first_tokens(self, allow_stop: bool) -> list[int]:
+        """The tokens an action may start with: a verb, and `done` where the stop may be offered."""
+        return sorted(set(self.arity) | ({self.done} if allow_stop and self.done is not None else set()))
 
     def objects_in(self, ids: list[int], visible: set[int] | None) -> dict[int, list[int]]:
         """Per name token of the prompt `ids`, the id tokens it is written with (those in `visible`, if given)."""
@@ -437,18 +448,23 @@ class LocalPlanner:
         self._beams = lru_cache(maxsize=4096)(self._beam_search)
         self._grammar = GroundedActionLogitsProcessor(self.tokenizer, [], 0)  # the vocabulary's part, built once
 
-    def _beam_search(self, prompt: str, k: int, visible: frozenset[int], reference: bool = False):
-        """The k beams of `prompt` as (text, summed log-prob), best first. `reference`: the same search by
-        transformers' `generate` (slower; kept to check `grounded_beam_search` against)."""
+    def _beam_search(
+        self, prompt: str, k: int, visible: frozenset[int], reference: bool = False, allow_stop: bool = True
+    ):
+        """The k beams of `prompt` as (text, summed log-prob), best first; without `allow_stop` no beam starts with
+        the stop word. `reference`: the same search by transformers' `generate` (slower; kept to check
+        `grounded_beam_search` against)."""
         ids = self.tokenizer(prompt, add_special_tokens=False, return_tensors="pt")["input_ids"]
         ids = ids[:, -(self.model.config.n_positions - self.max_new_tokens) :]
         with torch.no_grad():
             if reference:
-                grammar = GroundedActionLogitsProcessor(self.tokenizer, ids.tolist(), ids.shape[1], [set(visible)])
+                grammar = GroundedActionLogitsProcessor(
+                    self.tokenizer, ids.tolist(), ids.shape[1], [set(visible)], allow_stop
+                )
                 beams = self._generate(ids, k, grammar)
             else:
                 objects = self._grammar.objects_in(ids[0].tolist(), set(visible))
-                table = GrammarTable(self._grammar, objects, self.model.config.vocab_size)
+                table = GrammarTable(self._grammar, objects, self.model.config.vocab_size, allow_stop)
                 beams = grounded_beam_search(
                     self.model, ids, k, table, self.max_new_tokens, self.tokenizer.pad_token_id
                 )
@@ -482,7 +498,8 @@ class LocalPlanner:
         start = time.perf_counter()
         known = ctx.observation.known()
         prompt, real = policy_prompt(ctx, self.prompt_format)
-        beams = self._beams(prompt, k, frozenset(n for n, i in real.items() if i in known))
+        visible = frozenset(n for n, i in real.items() if i in known)
+        beams = self._beams(prompt, k, visible, allow_stop=ctx.allow_stop)
         self.usage.add(0, 0, time.perf_counter() - start)
         out, seen = [], set()
         for text, logprob in beams:

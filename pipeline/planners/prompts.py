@@ -57,10 +57,8 @@ OUR_RULES = (
     " putback <obj> <surface> puts it on the surface.\n"
     "# objects inside a closed container are not listed until you open it."
 )
-FORMAT_LINE = (
-    "# Just provide the single action command in the format like grab('plate(id:123)').\n"
-    "# If the task goal is already complete, answer done()."
-)  # ours: the agents' stop signal
+FORMAT_LINE = "# Just provide the single action command in the format like grab('plate(id:123)')."
+STOP_LINE = "# If the task goal is already complete, answer done()."  # ours: the stop, where it is offered
 STOP_TEXT = "done"  # a Candidate with this text and no action stops the episode (pipeline.agents.base.is_stop)
 _STOP_RE = re.compile(r"^(?:done|stop|finish(?:ed)?|task (?:is )?complete(?:d)?)\s*(?:\(\s*\))?$")
 
@@ -231,6 +229,11 @@ def _current_sub_goal(ctx: PlannerContext) -> str:
     return todo[0] if todo else ctx.goal_text
 
 
+def format_line(ctx: PlannerContext) -> str:
+    """How to answer; the stop is mentioned only where the agent offers it (`ctx.allow_stop`)."""
+    return FORMAT_LINE + ("\n" + STOP_LINE if ctx.allow_stop else "")
+
+
 def _rejected_block(ctx: PlannerContext) -> str:
     if not ctx.feedback:
         return ""
@@ -274,7 +277,7 @@ from actions import {ACTION_PRIMITIVES}
 # The task goal: {_current_sub_goal(ctx)}
 {_rejected_block(ctx)}
 # Give the single next action.
-{FORMAT_LINE}"""
+{format_line(ctx)}"""
     return _user(body, "Next action: ", "general")
 
 
@@ -329,7 +332,7 @@ first or the key object INSIDE room, you should walk to the room.
 {recent_actions(ctx.history)}
 {_rejected_block(ctx)}
 # Give the single next action of that list.
-{FORMAT_LINE}"""
+{format_line(ctx)}"""
     return _user(body, "Next action: ", "reasoner_planner")
 
 
@@ -357,7 +360,7 @@ Here are some important rules:
 # Based on this information, please provide a better, single next action to take FROM THE
 ALLOWED LIST.
 # Do not repeat the failed actions.
-{FORMAT_LINE}"""
+{format_line(ctx)}"""
     return _user(body, "Next action: ", "replanning")
 
 

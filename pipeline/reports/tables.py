@@ -119,6 +119,32 @@ def significance_sentence(tests: dict[tuple[str, str], Paired]) -> str:
     )
 
 
+COSTS = (  # summarize() key, column head
+    ("candidates_per_step", "candidates considered / step"),
+    ("planner_calls_per_step", "planner calls / step"),
+    ("critic_texts_per_step", "critic texts / step"),
+    ("fallbacks", "fallbacks / episode"),
+    ("mean_steps", "steps / episode"),
+)
+
+
+def cost_table(records_by_job: dict[tuple[str, str], list[dict]], methods: list[str]) -> list[str]:
+    """Markdown lines: each run method's mean costs, pooled over the three test splits."""
+    lines = [
+        "Cost, pooled over the three test splits (the candidate budget bounds the first column for the guided "
+        "methods; open-loop methods count their program's or sampled plans' proposals):",
+        "",
+        "| Method | " + " | ".join(head for _, head in COSTS) + " |",
+        "|" + "---|" * (1 + len(COSTS)),
+    ]
+    for m in methods:
+        recs = pooled_records(records_by_job, m)
+        if recs:
+            s = summarize(recs)
+            lines.append(f"| {NAMES.get(m, m)} | " + " | ".join(_fmt(s.get(k)) for k, _ in COSTS) + " |")
+    return lines
+
+
 def _table(
     records_by_job: dict[tuple[str, str], list[dict]],
     summary: pd.DataFrame,
@@ -210,7 +236,7 @@ def _table(
         ran = any(records_by_job.get((m, s)) for s in SPLITS)
         cells = [test_cell(tests.get((m, s))) if ran else short_reason(reasons.get(m)) for s in (*SPLITS, POOLED)]
         md.append(f"| {NAMES.get(m, m)} | " + " | ".join(cells) + " |")
-    md += ["", significance_sentence(tests)]
+    md += ["", significance_sentence(tests), "", *cost_table(records_by_job, methods)]
     # the full reason once, where the cells could only carry its head
     md += [
         f"{NAMES.get(m, m)}: {reasons[m]}."

@@ -197,14 +197,14 @@ def test_mldt_gives_the_planner_one_sub_goal_at_a_time_in_task_order(apartment1)
     assert all(call[1] != episode.goal_text for call in planner.calls)  # never the whole goal
 
 
-def test_mldt_ends_the_episode_at_the_planners_stop_under_any_sub_goal(apartment1):
-    """STOP_RULE: a stop under the first sub-goal ends the episode; the second is never asked about."""
+def test_mldt_never_ends_the_episode_at_the_planners_stop(apartment1):
+    """EPISODE_END: a stop under the first sub-goal is dropped; the episode runs to its step limit."""
     episode = make_episode(apartment1, predicates=(PLATE_IN_MICROWAVE, MICROWAVE_ON))
     plans = {
         PLATE_IN_MICROWAVE.text(): [],
         MICROWAVE_ON.text(): ["[WALK] <microwave> (297)", "[SWITCHON] <microwave> (297)"],
     }
     planner = ScriptedPlanner(plan=[], plans_by_goal=plans)
-    rec = rollout(episode, MLDTAgent(planner), max_steps=70, seed=0)
-    assert rec.stop_reason == "planner_stop" and rec.n_sent == 0 and rec.goal_progress == [0, 0]
-    assert [call[1] for call in planner.calls] == [PLATE_IN_MICROWAVE.text()]
+    rec = rollout(episode, MLDTAgent(planner), max_steps=3, seed=0)
+    assert rec.stop_reason == "step_limit" and rec.n_sent == 0 and rec.goal_progress == [0, 0]
+    assert {call[1] for call in planner.calls} == {PLATE_IN_MICROWAVE.text()} and rec.stops_dropped == 6

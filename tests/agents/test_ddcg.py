@@ -123,10 +123,11 @@ def test_retries_are_bounded_then_best_rejected_sends_the_best_cf_passed_proposa
     a, b = "[WALK] <bathroom> (1)", "[WALK] <kitchen_counter> (230)"  # both feasible, both under tau
     planner = ScriptedPlanner(table={(): [(a, -0.1), (b, -0.2), (PUTIN, -0.05)]})
     q = TableQuality({short(a): 3.0, short(b): 4.0, short(PUTIN): 9.9})
-    agent, _ = _agent("ddcg", planner, env, params=ev_params(max_retries=2), quality=q, n_candidates=3, tau=5.0)
+    agent, _ = _agent("ddcg", planner, env, params=ev_params(candidate_budget=5), quality=q, n_candidates=3, tau=5.0)
     rec = rollout(episode, agent, max_steps=70, seed=0, env=env)
     first = rec.step_records[0]
-    assert first.planner_calls == 3  # 1 + max_retries rounds
+    assert first.planner_calls == 2  # round 2 asks for the 2 the budget leaves, gets nothing new, ends the step
+    assert [c[4] for c in planner.calls[:2]] == [3, 2] and first.candidates_considered == 3
     assert first.fallback == "best_rejected" and first.action == b  # highest C_Q among those C_F passed; PUTIN never
     assert "highest C_Q" in first.reason
     assert [p.verdict for p in first.proposals[:3]] == ["low_quality", "low_quality", "infeasible"]
@@ -134,24 +135,13 @@ def test_retries_are_bounded_then_best_rejected_sends_the_best_cf_passed_proposa
     assert rec.fallbacks >= 1
 
 
-def test_fallback_stop_ends_the_episode_when_retries_run_out(episode):
-    env = VirtualHomeEnv()
-    planner = ScriptedPlanner(table={(): [("[WALK] <bathroom> (1)", 0.0)]})
-    agent, _ = _agent(
-        "ddcg", planner, env, params=ev_params(max_retries=3, fallback="stop"), quality=TableQuality(default=1.0)
-    )
-    rec = rollout(episode, agent, max_steps=70, seed=0, env=env)
-    assert rec.stop_reason == "retries_exhausted" and rec.n_sent == 0 and rec.steps == 0
-    assert rec.step_records[0].planner_calls == 4 and rec.step_records[0].fallback == "stop"
-
-
-def test_when_cf_rejects_everything_nothing_is_sent_and_the_episode_stops_after_patience(episode):
+def test_when_cf_rejects_everything_nothing_is_sent_and_idle_steps_run_to_the_step_limit(episode):
     env = VirtualHomeEnv()
     planner = ScriptedPlanner(table={(): [(PUTIN, 0.0)]})
-    agent, _ = _agent("ddcg", planner, env, params=ev_params(max_retries=1))
-    rec = rollout(episode, agent, max_steps=70, seed=0, env=env)
-    assert rec.n_sent == 0 and rec.stop_reason == "no_feasible_action"
-    assert [s.outcome for s in rec.step_records] == ["idle", "stop"] and rec.steps == 1
+    agent, _ = _agent("ddcg", planner, env, params=ev_params(candidate_budget=2))
+    rec = rollout(episode, agent, max_steps=4, seed=0, env=env)
+    assert rec.n_sent == 0 and rec.stop_reason == "step_limit" and rec.steps == 4
+    assert [s.outcome for s in rec.step_records] == ["idle"] * 4
     assert all(s.fallback == "none_feasible" for s in rec.step_records)
 
 
@@ -211,14 +201,6 @@ def test_eq3_sampling_follows_the_reweighted_distribution():
     ]
     picks = [agent.select(entries).key for _ in range(4000)]
     assert abs(picks.count("b") / len(picks) - 0.75) < 0.03  # 0.5*3 / (0.5*1 + 0.5*3)
-
-
-def test_widen_on_retry_asks_for_more_candidates_each_round(episode):
-    env = VirtualHomeEnv()
-    planner = ScriptedPlanner(table={(): [(PUTIN, 0.0)]})
-    agent, _ = _agent("ddcg", planner, env, params=ev_params(max_retries=2), n_candidates=2, widen_on_retry=True)
-    rollout(episode, agent, max_steps=1, seed=0, env=env)
-    assert [c[4] for c in planner.calls] == [2, 4, 6]
 
 
 def test_duplicate_texts_of_one_action_pool_their_probability(episode):

@@ -22,7 +22,9 @@ def test_a_refused_top_proposal_is_replaced_by_the_first_beam_candidate_that_pas
     planner = ScriptedPlanner(table={AT_OPEN: [(PUTIN, -0.1), ("done", -0.5), (EXPERT[3], -1.0)]})
     rec = rollout(episode, LIDCheckedAgent(planner, n_candidates=3), max_steps=20, seed=0)
     assert rec.success and rec.n_sent == rec.n_executed == len(EXPERT)  # the refused putin was never sent
-    assert [p.verdict for p in rec.step_records[3].proposals] == ["infeasible", "duplicate", "unused", "chosen"]
+    step = rec.step_records[3]
+    assert [p.verdict for p in step.proposals] == ["infeasible", "duplicate", "chosen"]  # the stop was dropped
+    assert step.stops_dropped == 1 and step.candidates_considered == 2
 
 
 def test_the_plain_lm_policy_sends_the_refused_action_and_loops(episode):
@@ -44,7 +46,8 @@ def test_when_nothing_passes_a_random_feasible_walk_is_sent(episode):
     agent = LIDCheckedAgent(planner, n_candidates=2)
     rec = rollout(episode, agent, max_steps=6, seed=0)
     step = rec.step_records[3]
-    assert step.proposals[-1].verdict == "sampled" and step.action.startswith("[WALK]") and step.executed
+    assert step.proposals[-1].verdict == "random_walk" and step.action.startswith("[WALK]") and step.executed
+    assert step.fallback == "random_walk" and step.candidates_considered == 1  # the walk is the fallback
     assert rec.n_sent == rec.n_executed  # nothing refused was sent
 
 
@@ -57,12 +60,6 @@ def test_random_walks_follow_the_episode_seed(episode):
     assert walks[0] == walks[1] and walks[0] != walks[2]
 
 
-def test_a_top_ranked_stop_ends_the_episode(episode):
-    planner = ScriptedPlanner(table={(): [("done", 0.0)]})
-    rec = rollout(episode, LIDCheckedAgent(planner), max_steps=5, seed=0)
-    assert rec.stop_reason == "planner_stop" and rec.n_sent == 0
-
-
-def test_the_registry_gives_it_twice_the_candidate_budget():
-    agent = make_agent("lid_checked", ScriptedPlanner(), {}, ev_params(), n_candidates=4)
-    assert isinstance(agent, LIDCheckedAgent) and agent.n == 8
+def test_the_registry_gives_it_the_candidate_budget_as_its_beam():
+    agent = make_agent("lid_checked", ScriptedPlanner(), {}, ev_params(candidate_budget=6), n_candidates=4)
+    assert isinstance(agent, LIDCheckedAgent) and agent.n == 6

@@ -9,7 +9,8 @@ from agent_fakes import EXPERT, FlakyPlanner, ScriptedPlanner, TableQuality, Tru
 from pipeline.agents.base import EpisodeRecord
 from pipeline.agents.registry import make_agent
 from pipeline.agents.rollout import rollout
-from pipeline.agents.baselines import LIDAgent
+from pipeline.agents.baselines import ProgPromptAgent
+from pipeline.agents.lid import LIDAgent
 from pipeline.agents.ddcg import DDCGAgent
 from pipeline.env import VirtualHomeEnv
 
@@ -44,12 +45,20 @@ def test_a_failed_action_costs_a_step_and_the_step_limit_ends_the_episode(episod
     )
 
 
-def test_the_planner_stop_signal_ends_the_episode_without_costing_a_step(episode):
-    planner = ScriptedPlanner(plan=EXPERT[:2])  # says "done" after two actions
-    rec = rollout(episode, LIDAgent(planner), max_steps=70, seed=0)
-    assert rec.stop_reason == "planner_stop" and not rec.success
+def test_an_open_loop_agents_stop_ends_the_episode_without_costing_a_step(episode):
+    planner = ScriptedPlanner(plan=EXPERT[:2])  # a program of two actions
+    rec = rollout(episode, ProgPromptAgent(planner), max_steps=70, seed=0)
+    assert rec.stop_reason == "plan_end" and not rec.success
     assert rec.steps == 2 and len(rec.step_records) == 3 and rec.step_records[-1].outcome == "stop"
     assert not rec.step_records[-1].counts_as_step
+
+
+def test_a_closed_loop_agent_that_hears_only_stops_spends_its_steps_to_the_limit(episode):
+    planner = ScriptedPlanner(plan=EXPERT[:2])  # then "done" at every call, "not done" feedback or not
+    rec = rollout(episode, LIDAgent(planner), max_steps=6, seed=0)
+    assert rec.stop_reason == "step_limit" and rec.steps == 6 and rec.n_sent == 2
+    assert rec.planner_errors == 4 and rec.stops_dropped == 8  # each lost step: a stop, asked again, a stop
+    assert all("only_stop" in s.reason for s in rec.step_records[2:])
 
 
 @pytest.mark.parametrize("fault,kind", [("raise", "exception"), ("garbage", "garbage"), ("empty", "no_answer")])

@@ -78,15 +78,17 @@ def test_run_key_follows_a_critic_checkpoints_bytes(tmp_path):
     assert runner.run_key(spec) != key
 
 
-@pytest.mark.parametrize("field", ["max_retries", "max_steps", "seed"])
+@pytest.mark.parametrize("field", ["candidate_budget", "max_steps", "seed"])
 def test_run_key_follows_the_outcome_deciding_evaluation_keys(field):
     changed = dataclasses.replace(SPEC, evaluation={**SPEC.evaluation, field: SPEC.evaluation[field] + 1})
     assert runner.run_key(changed) != runner.run_key(SPEC)
 
 
-def test_resume_redoes_records_of_another_max_retries(tmp_path, episodes, fake_components, runs):
+def test_resume_redoes_records_of_another_candidate_budget(tmp_path, episodes, fake_components, runs):
     run_jobs([JOB], episodes, SPEC, tmp_path, task_runner="sequential")
     runs.clear()
-    other = dataclasses.replace(SPEC, evaluation={**SPEC.evaluation, "max_retries": SPEC.evaluation["max_retries"] + 1})
+    other = dataclasses.replace(
+        SPEC, evaluation={**SPEC.evaluation, "candidate_budget": SPEC.evaluation["candidate_budget"] + 1}
+    )
     got = read_records(run_jobs([JOB], episodes, other, tmp_path, task_runner="sequential")[JOB])
     assert runs == ["ep-0", "ep-1", "ep-2"] and {r["run_key"] for r in got} == {runner.run_key(other)}

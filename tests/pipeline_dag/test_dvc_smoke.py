@@ -94,7 +94,7 @@ def test_dvc_repro_episode_stages_and_param_change(tmp_path):
 
     # params of later stages leave both up to date
     params["planner"]["local"]["epochs"] = 1.5
-    params["evaluation"]["max_retries"] = 2
+    params["evaluation"]["candidate_budget"] = 3
     (work / "params.yaml").write_text(yaml.safe_dump(params))
     st = status(work)
     assert "build_episodes" not in st and "build_test_episodes" not in st

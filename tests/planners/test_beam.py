@@ -30,13 +30,17 @@ def planner_and_prompts(apartment1, tmp_path_factory):
         demos = demonstrations(episodes[:20], PromptFormat.from_params(params))
         train_local_planner(demos, demos[:8], params, out)
     planner = LocalPlanner(out)
-    prompts = []
+    prompts, finals = [], []
     for ep in episodes:
-        for step in expert_steps(ep, include_final=False):
+        steps = list(expert_steps(ep, include_final=True))  # each step keeps its own observation
+        for j, step in enumerate(steps):
             ctx = PlannerContext(ep.goal, ep.goal_text, step.observation, step.history, [], ep.goal_classes())
             known = ctx.observation.known()
             prompt, real = policy_prompt(ctx, planner.prompt_format)
-            prompts.append((prompt, frozenset(n for n, i in real.items() if i in known)))
+            (finals if j == len(steps) - 1 else prompts).append(
+                (prompt, frozenset(n for n, i in real.items() if i in known))
+            )
+    planner.finals = finals  # where the goal holds: the expert's next word is the stop
     return planner, prompts
 
 
@@ -65,3 +69,19 @@ def test_forced_tokens_cost_no_model_call(planner_and_prompts):
             assert len(calls) - 1 < longest
     finally:
         hook.remove()
+
+
+def test_no_beam_is_the_stop_where_it_is_not_offered(planner_and_prompts):
+    """At the states where the policy learned to stop, its beams hold the stop; without `allow_stop` none does,
+    the search is still transformers' (same beams and scores), and the best action keeps its score."""
+    planner, _ = planner_and_prompts
+    offered = [planner._beam_search(p, 8, v) for p, v in planner.finals]
+    assert sum("done" in [t for t, _ in beams] for beams in offered) >= len(offered) // 2
+    for (prompt, visible), with_stop in zip(planner.finals, offered):
+        new = planner._beam_search(prompt, 8, visible, allow_stop=False)
+        old = planner._beam_search(prompt, 8, visible, reference=True, allow_stop=False)
+        assert "done" not in [t for t, _ in new] and len(new) == 8
+        assert [t for t, _ in new] == [t for t, _ in old]
+        assert [s for _, s in new] == pytest.approx([s for _, s in old], abs=1e-5)
+        best_action = next((t, s) for t, s in with_stop if t != "done")
+        assert new[0] == pytest.approx(best_action)  # masking the first token leaves the actions' scores as they are

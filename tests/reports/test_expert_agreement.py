@@ -5,7 +5,7 @@ import copy
 
 import pytest
 
-from pipeline.agents.baselines import LIDAgent
+from pipeline.agents.lid import LIDAgent
 from pipeline.agents.rollout import rollout
 from pipeline.reports.expert_agreement import expert_agreement, expert_agreements, replayed_states
 from pipeline.env import VirtualHomeEnv
