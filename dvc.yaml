@@ -73,6 +73,7 @@ stages:
       - pipeline/agents/base.py
       - pipeline/agents/lid.py
       - pipeline/agents/rollout.py
+      - pipeline/records.py
       - data/episodes
     params:
       - planner.local

@@ -14,6 +14,8 @@ from collections import Counter
 from pathlib import Path
 
 NOT_RUN = "not_run.txt"
+# proposal verdicts of candidates an agent never looked at: not among the step's `candidates_considered`
+NOT_CONSIDERED = frozenset({"unused", "over_budget", "random_walk"})
 
 
 def records_path(root: str | Path, method: str, split: str) -> Path:

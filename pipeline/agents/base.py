@@ -29,6 +29,7 @@ from pipeline.env.environment import StepResult
 from pipeline.env.observation import Observation
 from pipeline.env.parser import ActionParseError, parse_action
 from pipeline.planners.base import Candidate, Planner, PlannerContext, PlannerError
+from pipeline.records import NOT_CONSIDERED
 from pipeline.tasks.replay import DONE
 from pipeline.text import render_critic_input, short_action
 
@@ -73,8 +74,6 @@ class ProposalRecord:
     # | sent_unparsed | unused | over_budget | program | sampled | decider | random_walk
     verdict: str = ""
 
-
-NOT_CONSIDERED = frozenset({"unused", "over_budget", "random_walk"})  # proposed, but never looked at
 
 
 @dataclass

@@ -13,6 +13,7 @@ from collections.abc import Iterator
 from tqdm import tqdm
 
 from pipeline.env.environment import VirtualHomeEnv
+from pipeline.records import NOT_CONSIDERED
 from pipeline.tasks.episode import Episode
 from pipeline.tasks.expert import ExpertError, Unsolvable, expert_next_action
 
@@ -26,9 +27,13 @@ DEFINITIONS = {
     "expert_in_first_k_pct": "100 * states where the expert's next action is among the first call's proposals "
     "(k of them: `proposals_per_state`) / states",
     "proposals_per_state": "mean number of proposals of the first planner call, over `states`",
+    "expert_in_considered_pct": "100 * states where the expert's next action is among every candidate the method "
+    "considered at that step, over all its rounds (pipeline.agents.base.candidates_considered) / states",
+    "considered_per_state": "mean number of distinct candidates considered, over `states`",
 }
 _DEAD, _FAILED = "dead end", "expert failed"
-COUNTS = ("states", "top1", "in_first", "dead_ends", "expert_failures", "shown")  # what agreement_counts adds up
+# what agreement_counts adds up
+COUNTS = ("states", "top1", "in_first", "in_considered", "considered", "dead_ends", "expert_failures", "shown")
 
 
 def replayed_states(episode: Episode, record: dict, env: VirtualHomeEnv) -> Iterator[tuple[tuple[str, ...], dict]]:
@@ -75,6 +80,9 @@ def agreement_counts(records: list[dict], episodes: dict[str, Episode], desc: st
                 counts["expert_failures"] += expert == _FAILED
                 continue
             actions = [p.get("action") for p in first]
+            considered = {p.get("action") for p in step["proposals"] if p.get("verdict") not in NOT_CONSIDERED}
+            counts["in_considered"] += expert in considered
+            counts["considered"] += len(considered)
             counts["states"] += 1
             counts["shown"] += len(actions)
             counts["top1"] += actions[0] == expert
@@ -92,6 +100,8 @@ def summarise(counts: dict) -> dict:
         "expert_top1_pct": pct(counts["top1"]),
         "expert_in_first_k_pct": pct(counts["in_first"]),
         "proposals_per_state": counts["shown"] / n if n else None,
+        "expert_in_considered_pct": pct(counts["in_considered"]),
+        "considered_per_state": counts["considered"] / n if n else None,
     }
 
 

@@ -1,0 +1,154 @@
+"""Methods under two evaluation protocols on the same validation episodes: SR, steps, how episodes end, paired tests.
+
+`run`: evaluate methods on the first `--episodes` of the validation split (evenly spaced, as `tune` takes them)
+with the models under models/ and the tuning in reports/tuning.json, into a records folder. It imports the
+`pipeline` of the current directory, so a checkout of older code (a git worktree) runs its own protocol:
+    (cd ../old-checkout && PYTHONPATH=. python /path/to/scripts/compare_protocols.py run --out /tmp/old ...)
+`compare`: pair two (or more) such folders by episode and write a JSON and a markdown table. The first folder
+is the reference of the paired tests (b: episodes only it solved, c: only the other). Validation only: the test
+splits are never read.
+
+Usage:
+  python scripts/compare_protocols.py run --out DIR [--methods lid ddcg] [--episodes 50] [--budget 8]
+  python scripts/compare_protocols.py compare --runs old=DIR new8=DIR2 --out reports/experiments/episode_end
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path.cwd()))  # the pipeline of the checkout it is run from (see the docstring)
+
+import pipeline.orchestration  # noqa: E402,F401  (first: Prefect's settings before Prefect is imported)
+
+
+def run(args) -> None:
+    from pipeline.config import load_params
+    from pipeline.critics.base import CRITIC_DIRS
+    from pipeline.evaluation.flow import episode_rows, make_spec
+    from pipeline.evaluation.runner import run_jobs
+
+    params = load_params()
+    if args.budget is not None:  # a params key of the new protocol only
+        ev = params.evaluation.model_copy(update={"candidate_budget": args.budget})
+        params = params.model_copy(update={"evaluation": ev})
+    tuning = json.loads(Path("reports/tuning.json").read_text())
+    spec = make_spec(
+        params,
+        "models/planner",
+        {k: v for k, v in CRITIC_DIRS.items() if Path(v).is_dir()},
+        tuning["tau"],
+        tuning["beta"],
+        tuning.get("dgap_threshold"),
+        tuning.get("feasibility_threshold"),
+    )
+    rows = {"validation": episode_rows("data/episodes", "validation", args.episodes)}
+    run_jobs([(m, "validation") for m in args.methods], rows, spec, args.out, workers=args.workers)
+    print(f"records under {args.out}")
+
+
+def _method_rows(name: str, folder: Path) -> dict[str, list[dict]]:
+    from pipeline.records import read_records
+
+    out = {}
+    for path in sorted(folder.glob("*/validation.jsonl")):
+        recs = read_records(path)
+        if recs:
+            out[path.parent.name] = recs
+    if not out:
+        raise SystemExit(f"{name}: no validation records under {folder}")
+    return out
+
+
+def compare(args) -> None:
+    from pipeline.reports.expert_agreement import expert_agreements
+    from pipeline.reports.stats import by_episode, paired, wilson
+    from pipeline.tasks.splits import load_splits
+
+    runs = dict(item.split("=", 1) for item in args.runs)
+    data = {name: _method_rows(name, Path(folder)) for name, folder in runs.items()}
+    episodes = {e.episode_id: e for e in load_splits("data/episodes")["validation"]}
+    ref_name = next(iter(runs))
+    methods = [m for m in data[ref_name] if all(m in d for d in data.values())]
+    table = []
+    for m in methods:
+        ref = by_episode(data[ref_name][m])
+        agreement = expert_agreements({name: data[name][m] for name in runs}, episodes, workers=args.workers)
+        for name in runs:
+            recs = data[name][m]
+            n, k = len(recs), sum(bool(r["success"]) for r in recs)
+            lo, hi = wilson(k, n)
+            ends = [r["stop_reason"] for r in recs]
+            t = paired(ref, by_episode(recs)) if name != ref_name else None
+            steps = sum(r["steps"] for r in recs)
+            table.append(
+                {
+                    "method": m,
+                    "protocol": name,
+                    "episodes": n,
+                    "successes": k,
+                    "sr": round(100 * k / n, 1),
+                    "sr_ci": [round(lo, 1), round(hi, 1)],
+                    "mean_steps": round(steps / n, 1),
+                    "step_limit_pct": round(100 * ends.count("step_limit") / n, 1),
+                    "planner_stop_pct": round(100 * ends.count("planner_stop") / n, 1),
+                    "candidates_per_step": round(sum(r.get("candidates_considered", 0) for r in recs) / steps, 2)
+                    if steps and "candidates_considered" in recs[0]
+                    else None,
+                    "expert_in_considered_pct": _round(agreement[name].get("expert_in_considered_pct")),
+                    "vs_ref": None if t is None else {"b": t.ref_only, "c": t.other_only, "pairs": t.pairs, "p": t.p},
+                }
+            )
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "comparison.json").write_text(
+        json.dumps({"runs": runs, "reference": ref_name, "rows": table}, indent=2) + "\n"
+    )
+    lines = [
+        f"Validation, {table[0]['episodes'] if table else 0} tune episodes; b:c against `{ref_name}` "
+        "(b: only it solved), exact McNemar p.",
+        "",
+        "| method | protocol | SR (k/n) [95% CI] | mean steps | ends at step limit % | ends at planner stop % "
+        "| candidates / step | expert among considered % | b:c, p |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in table:
+        vs = r["vs_ref"]
+        lines.append(
+            f"| {r['method']} | {r['protocol']} | {r['sr']} ({r['successes']}/{r['episodes']}) "
+            f"[{r['sr_ci'][0]}, {r['sr_ci'][1]}] | {r['mean_steps']} | {r['step_limit_pct']} | "
+            f"{r['planner_stop_pct']} | {r['candidates_per_step'] if r['candidates_per_step'] is not None else '-'} "
+            f"| {r['expert_in_considered_pct'] if r['expert_in_considered_pct'] is not None else '-'} | "
+            + ("-" if vs is None else f"{vs['b']}:{vs['c']}, p {vs['p']:.3f}")
+            + " |"
+        )
+    (out / "comparison.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def _round(x):
+    return None if x is None else round(x, 1)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run")
+    r.add_argument("--out", required=True)
+    r.add_argument("--methods", nargs="+", default=["lid", "lid_checked", "inner_monologue", "ddcg", "ddcg_no_cq"])
+    r.add_argument("--episodes", type=int, default=50)
+    r.add_argument("--budget", type=int, default=None, help="evaluation.candidate_budget (new protocol)")
+    r.add_argument("--workers", type=int, default=2)
+    c = sub.add_parser("compare")
+    c.add_argument("--runs", nargs="+", required=True, help="name=records_dir, the reference first")
+    c.add_argument("--out", required=True)
+    c.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args()
+    run(args) if args.cmd == "run" else compare(args)
+
+
+if __name__ == "__main__":
+    main()
