@@ -251,6 +251,8 @@ stages:
       - models/cq
       - models/dgap
       - models/cq_progress
+    params:
+      - critics.scoring
     metrics:
       - reports/critic_metrics.json:
           cache: false
@@ -279,6 +281,7 @@ stages:
       - &oracle pipeline/critics/oracle.py
       - &expert pipeline/tasks/expert.py
       - data/episodes
+      - data/critic_data
       - models/planner
       - models/cf
       - models/cq

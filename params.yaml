@@ -136,19 +136,14 @@ evaluation:
   fallback: best_rejected
   sim_feedback: true  # DDCG and DGAP read the simulator's failure of their last action (pipeline/agents/ddcg.py)
   selection: argmax
-  tau_grid:
-  - 4.0
-  - 6.0
-  - 8.0
+  threshold_percentiles:  # tau's and DGAP's grids: these percentiles of each one's scores on validation, and none
+  - 10
+  - 25
+  - 50
   beta_grid:
   - 1.0
   - 2.0
   - 4.0
-  dgap_threshold_grid:  # DGAP's own score: its infeasible rows score near 0, so lower thresholds are searched
-  - 2.0
-  - 3.0
-  - 4.0
-  - 6.0
   feasibility_threshold: 0.6  # C_F's while tau and beta are tuned; then the tune stage picks one of:
   feasibility_threshold_grid:
   - 0.5

@@ -217,11 +217,10 @@ class EvaluationParams(Section):
     fallback: Literal["best_rejected"]  # DDCG's and DGAP's send when nothing passed (ddcg.py)
     sim_feedback: bool  # DDCG, its ablations and DGAP read their last action's simulator failure (ddcg.py)
     selection: Literal["argmax", "sample"]
-    tau_grid: list[float]
+    # tau's and DGAP's threshold grids: these percentiles of each critic's own scores on the validation
+    # candidates, and no threshold (pipeline.evaluation.thresholds)
+    threshold_percentiles: list[Annotated[float, Field(gt=0, lt=100)]] = Field(min_length=1)
     beta_grid: list[float]
-    # DGAP's score threshold, searched like tau on its own 0-10 score (None: tau_grid); its infeasible rows
-    # score near 0, so its best threshold can lie below DDCG's
-    dgap_threshold_grid: list[float] | None
     feasibility_threshold: float = Field(gt=0, lt=1)  # C_F's, while tau and beta are tuned
     feasibility_threshold_grid: list[Annotated[float, Field(gt=0, lt=1)]] = Field(min_length=1)  # then tuned
     planner_timeout_s: float | None = Field(gt=0)  # one planner call; above the backend's own retries

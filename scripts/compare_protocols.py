@@ -10,6 +10,8 @@ splits are never read.
 
 Usage:
   python scripts/compare_protocols.py run --out DIR [--methods lid ddcg] [--episodes 50] [--budget 8]
+      [--critics feasibility quality]  (those the methods use; none for lid, lid_checked, inner_monologue,
+      mldt, ddcg_oracle)
   python scripts/compare_protocols.py compare --runs old=DIR new8=DIR2 --out reports/experiments/episode_end
 """
 
@@ -39,7 +41,7 @@ def run(args) -> None:
     spec = make_spec(
         params,
         "models/planner",
-        {k: v for k, v in CRITIC_DIRS.items() if Path(v).is_dir()},
+        {k: v for k, v in CRITIC_DIRS.items() if k in args.critics},
         tuning["tau"],
         tuning["beta"],
         tuning.get("dgap_threshold"),
@@ -142,6 +144,7 @@ def main() -> None:
     r.add_argument("--episodes", type=int, default=50)
     r.add_argument("--budget", type=int, default=None, help="evaluation.candidate_budget (new protocol)")
     r.add_argument("--workers", type=int, default=2)
+    r.add_argument("--critics", nargs="*", default=["feasibility", "quality", "dgap"], help="those to load")
     c = sub.add_parser("compare")
     c.add_argument("--runs", nargs="+", required=True, help="name=records_dir, the reference first")
     c.add_argument("--out", required=True)

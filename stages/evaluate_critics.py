@@ -13,5 +13,7 @@ REPORT = "reports/critic_metrics.json"
 if __name__ == "__main__":
     run_stage(
         "evaluate_critics",
-        lambda p: evaluate_critics_flow({**CRITIC_DIRS, "quality_progress": PROGRESS_CQ_DIR}, DATA, REPORT),
+        lambda p: evaluate_critics_flow(
+            {**CRITIC_DIRS, "quality_progress": PROGRESS_CQ_DIR}, DATA, REPORT, p.critics.scoring
+        ),
     )

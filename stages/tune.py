@@ -14,6 +14,7 @@ if __name__ == "__main__":
             "data/episodes",
             "models/planner",
             CRITIC_DIRS,
+            "data/critic_data",
             "data/records/tuning",
             "reports/tuning.json",
             "reports/plots/sr_vs_tau.csv",

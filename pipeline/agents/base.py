@@ -75,7 +75,6 @@ class ProposalRecord:
     verdict: str = ""
 
 
-
 @dataclass
 class StepRecord:
     step: int  # index of this turn in the episode

@@ -22,6 +22,7 @@ i.e. how much of that contrast the critic's input shows.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -182,11 +183,14 @@ def evaluate_critics(
     quantize: bool = False,
     batch_size: int = 64,
     cq_progress_path: str | Path | None = None,
+    load: Callable[[str | Path], object] | None = None,
 ) -> dict:
     """Metrics of each given critic (a None path is skipped) on each split; JSON-able (None for undefined).
-    The C_Q trained on progress labels (`cq_progress_path`) is scored against `progress_score`, its label."""
+    The C_Q trained on progress labels (`cq_progress_path`) is scored against `progress_score`, its label.
+    `load` turns a critic directory into its scorer (default: `load_critic` with `batch_size`, `quantize`)."""
+    load = load or (lambda p: load_critic(p, batch_size=batch_size, quantize=quantize))
     critics = {
-        name: load_critic(p, batch_size=batch_size, quantize=quantize)
+        name: load(p)
         for name, p in (("cf", cf_path), ("cq", cq_path), ("dgap", dgap_path), ("cq_progress", cq_progress_path))
         if p is not None
     }
@@ -195,7 +199,6 @@ def evaluate_critics(
             raise ValueError(f"{critics[name].path}: expected a {want} critic, found kind {critics[name].kind!r}")
     report: dict = {
         "splits": {},
-        "quantized": quantize,
         "threshold": threshold,
         "critics": {
             n: {

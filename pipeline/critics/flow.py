@@ -6,7 +6,7 @@ from pathlib import Path
 
 from prefect import flow
 
-from pipeline.config import CriticTrainParams, SynthesisParams
+from pipeline.config import CriticScoringParams, CriticTrainParams, SynthesisParams
 from pipeline.io import atomic_path, write_json, write_parquet
 
 SPLITS = ("train", "validation", "in_distribution", "novel_scenes", "novel_tasks")
@@ -77,19 +77,33 @@ def train_critic_flow(
 
 
 @flow(name="evaluate-critics", log_prints=False, persist_result=False)
-def evaluate_critics_flow(model_dirs: dict[str, str], data_dirs: tuple[str, ...], report_path: str) -> dict:
-    """Every held-out split found in `data_dirs` (validation beside train, the test splits apart)."""
+def evaluate_critics_flow(
+    model_dirs: dict[str, str], data_dirs: tuple[str, ...], report_path: str, scoring: CriticScoringParams
+) -> dict:
+    """Every held-out split found in `data_dirs` (validation beside train, the test splits apart), scored by the
+    scorer the agents use online (`scoring`: int8 when `quantize` is on); with int8, the fp32 metrics beside
+    them under "fp32"."""
+    from pipeline.critics import scorer
     from pipeline.critics.evaluation import evaluate_critics
     from pipeline.critics.model import load_critic_data
 
     files = {s: Path(d) / f"{s}.parquet" for d in data_dirs for s in SPLITS if (Path(d) / f"{s}.parquet").exists()}
     data = {s: load_critic_data(files[s]) for s in SPLITS if s != "train" and s in files}
-    metrics = evaluate_critics(
-        model_dirs["feasibility"],
-        model_dirs["quality"],
-        model_dirs["dgap"],
-        data,
-        cq_progress_path=model_dirs.get("quality_progress"),
-    )
+
+    def evaluate(load):
+        return evaluate_critics(
+            model_dirs["feasibility"],
+            model_dirs["quality"],
+            model_dirs["dgap"],
+            data,
+            cq_progress_path=model_dirs.get("quality_progress"),
+            load=load,
+        )
+
+    metrics = evaluate(lambda p: scorer.load_critic_from_params(p, scoring))  # as runner.components loads them
+    metrics["scorer"] = {"as_online": True, **scoring.model_dump()}
+    if scoring.quantize:
+        fp32 = evaluate(lambda p: scorer.load_critic(p, batch_size=scoring.batch_size, quantize=False))
+        metrics["fp32"] = {"splits": fp32["splits"], "targets": fp32["targets"]}
     write_json(metrics, report_path)
     return metrics

@@ -10,7 +10,8 @@ from prefect import flow
 
 from pipeline.agents.registry import needs_llm_backend
 from pipeline.config import Params
-from pipeline.evaluation.runner import EvalSpec, make_task_runner, run_jobs
+from pipeline.evaluation.runner import EvalSpec, components, make_task_runner, run_jobs
+from pipeline.evaluation.thresholds import critic_grids, validation_candidates
 from pipeline.io import read_parquet, write_json
 from pipeline.records import read_records, summarize, write_not_run
 
@@ -75,20 +76,25 @@ def tune_flow(
     episodes_dir: str,
     planner_dir: str,
     critic_dirs: dict[str, str],
+    critic_data_dir: str,
     records_dir: str,
     report_path: str,
     curve_path: str,
 ) -> dict:
     """Choose tau (C_Q threshold), then beta (Eq. 3 temperature), then C_F's threshold, one after the other, by
     DDCG's SR on validation episodes (ties broken by goal progress); tau and beta are searched at
-    params.evaluation.feasibility_threshold. DGAP's threshold gets its own search on its own grid, at the tuned
-    beta that its Eq. 3 shares with DDCG. The episode end is the same for all (EPISODE_END).
+    params.evaluation.feasibility_threshold. tau's grid is C_Q's own score percentiles on the validation
+    candidates (`threshold_percentiles`) and no threshold; DGAP's threshold gets its own search on its own
+    score's percentiles, at the tuned beta that its Eq. 3 shares with DDCG (pipeline.evaluation.thresholds).
+    The episode end is the same for all (EPISODE_END).
     Every setting's episodes run on one pool of workers, so the planner's and critics' caches of a state that two
     settings reach serve both."""
     ev = params.evaluation
     runner = make_task_runner(ev.task_runner, ev.workers, ev.dask_address)
     search = tune_search if runner is None else tune_search.with_options(task_runner=runner)
-    result = search(params, episodes_dir, planner_dir, critic_dirs, records_dir, in_flow=runner is not None)
+    result = search(
+        params, episodes_dir, planner_dir, critic_dirs, critic_data_dir, records_dir, in_flow=runner is not None
+    )
     Path(curve_path).parent.mkdir(parents=True, exist_ok=True)
     pd.DataFrame(result["curve"]).to_csv(curve_path, index=False)
     write_json(result, report_path)
@@ -97,11 +103,20 @@ def tune_flow(
 
 @flow(name="tune-search", log_prints=False, persist_result=False)
 def tune_search(
-    params: Params, episodes_dir: str, planner_dir: str, critic_dirs: dict[str, str], records_dir: str, in_flow: bool
+    params: Params,
+    episodes_dir: str,
+    planner_dir: str,
+    critic_dirs: dict[str, str],
+    critic_data_dir: str,
+    records_dir: str,
+    in_flow: bool,
 ) -> dict:
     ev = params.evaluation
     rows = {"validation": episode_rows(episodes_dir, "validation", ev.validation_episodes)}
     curve = []
+    # the scorers the agents use online (components() loads them as a worker does)
+    _, critics = components(make_spec(params, planner_dir, critic_dirs, 0.0, 1.0))
+    grids = critic_grids(critics, validation_candidates(critic_data_dir), ev.threshold_percentiles)
 
     def score_at(tau: float, beta: float, method: str = "ddcg", threshold: float | None = None) -> tuple[float, float]:
         """(SR, goal progress) on validation: with a weak planner SR ties at 0 across the grid, and
@@ -137,7 +152,7 @@ def tune_search(
         return s["sr"], s["goal_progress"] or 0.0
 
     beta0 = ev.beta_grid[len(ev.beta_grid) // 2]
-    tau_score = {t: score_at(t, beta0) for t in ev.tau_grid}
+    tau_score = {t: score_at(t, beta0) for t in grids["tau"]["grid"]}
     best_tau = best_setting(tau_score, "low")
     beta_score = {beta0: tau_score[best_tau]}
     for b in ev.beta_grid:
@@ -151,7 +166,7 @@ def tune_search(
     best_cf = best_setting(cf_score, "low")
     ddcg_best = cf_score[best_cf]
     # DGAP's single-score threshold gets its own search, so the baseline is tuned as fairly as DDCG
-    dgap_score = {t: score_at(t, best_beta, "dgap") for t in (ev.dgap_threshold_grid or ev.tau_grid)}
+    dgap_score = {t: score_at(t, best_beta, "dgap") for t in grids["dgap_threshold"]["grid"]}
     best_dgap = best_setting(dgap_score, "low")
     result = {
         "tau": best_tau,
@@ -162,6 +177,7 @@ def tune_search(
         "dgap_threshold": best_dgap,
         "dgap_validation_sr": dgap_score[best_dgap][0],
         "validation_episodes": len(rows["validation"]),
+        "threshold_grids": grids,
         "curve": curve,
     }
     return result

@@ -57,10 +57,9 @@ _NOT_OUTCOME = (
     "workers",
     "dask_address",
     "methods",
-    "tau_grid",
+    "threshold_percentiles",
     "beta_grid",
     "feasibility_threshold_grid",
-    "dgap_threshold_grid",
 )
 
 

@@ -11,6 +11,7 @@ from prefect import flow
 from pipeline.io import write_json
 from pipeline.records import read_not_run, read_records_dir
 from pipeline.reports.expert_agreement import DEFINITIONS as AGREEMENT_DEFINITIONS
+from pipeline.reports.critic_use import rejection_shares
 from pipeline.reports.expert_agreement import expert_agreements
 from pipeline.reports.planner import DEFINITIONS, planner_metrics
 from pipeline.reports.plots import plot_sr_by_method, plot_sr_vs_tau
@@ -67,7 +68,12 @@ def report_flow(
     metrics = {
         f"{m}/{s}": {
             k: _r(v)
-            for k, v in {**planner_metrics(recs), **summarize(recs), **sr_counts(recs)}.items()
+            for k, v in {
+                **planner_metrics(recs),
+                **summarize(recs),
+                **sr_counts(recs),
+                **rejection_shares(recs),
+            }.items()
             if k not in ("failures_by_error_type",)
         }
         for (m, s), recs in sorted(jobs.items())

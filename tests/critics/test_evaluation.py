@@ -181,3 +181,32 @@ def test_stop_auroc_and_the_rule_reference():
     assert stop_auroc(df, np.array([5.0, 5.0, 9.0])) == (0.5, 2)  # a constant stop score cannot judge
     assert stop_auroc(df.iloc[[0, 2]], np.array([9.0, 1.0])) == (None, 1)
     assert stop_rule_reference(df) == {"n": 2, "final": 1, "observed_goal_rule_accuracy": 1.0, "not_understood": 0}
+
+
+def test_the_metrics_score_with_the_scorer_the_agents_load_and_fp32_beside_it(tmp_path_factory, monkeypatch):
+    """evaluate_critics_flow loads each critic with `load_critic_from_params` and the evaluation's scoring params,
+    as `runner.components` does for the agents; with int8 the fp32 metrics are reported beside them."""
+    from pipeline.critics import scorer
+    from pipeline.critics.evaluation import evaluate_regressor
+    from pipeline.critics.flow import evaluate_critics_flow
+    from tests.critics.critic_fakes import trained_critics
+    from tests.params_helpers import section
+    from tests.prefect_harness import prefect_harness
+
+    t = trained_critics(tmp_path_factory)
+    data = tmp_path_factory.mktemp("critic_data")
+    t["val"].to_parquet(data / "validation.parquet")
+    scoring = section("critics.scoring", quantize=True, cache_size=0)
+    calls = []
+    real = scorer.load_critic_from_params
+    monkeypatch.setattr(scorer, "load_critic_from_params", lambda p, s: calls.append((str(p), s)) or real(p, s))
+    dirs = {"feasibility": str(t["cf"]), "quality": str(t["cq"]), "dgap": str(t["dgap"])}
+    with prefect_harness():
+        report = evaluate_critics_flow(dirs, (str(data),), str(data / "metrics.json"), scoring)
+    assert sorted(p for p, _ in calls) == sorted(dirs.values()) and all(s == scoring for _, s in calls)
+    feasible = t["val"][t["val"].feasible == 1]
+    online = evaluate_regressor(real(t["cq"], scoring), feasible)
+    fp32 = evaluate_regressor(scorer.load_critic(t["cq"], cache_size=0), feasible)
+    assert report["splits"]["validation"]["cq"]["mse"] == pytest.approx(online["mse"], abs=1e-6)
+    assert report["fp32"]["splits"]["validation"]["cq"]["mse"] == pytest.approx(fp32["mse"], abs=1e-6)
+    assert report["scorer"]["quantize"] is True

@@ -34,25 +34,38 @@ def test_cf_threshold_grid_values_must_be_probabilities():
 
 @pytest.mark.parametrize("task_runner", ["sequential", "threads"])
 def test_tune_flow_searches_each_grid_in_turn(tmp_path, apartment1, monkeypatch, task_runner):
-    """The tune stage over fake components: DDCG's settings from tau_grid, beta_grid and the C_F grid; DGAP's
-    from its own dgap_threshold_grid; the result and the curve are written, with no stop bar in either. With a
-    task runner, every setting runs on the tune flow's one pool: no setting starts a pool of its own."""
+    """The tune stage over fake components: DDCG's settings from C_Q's score percentiles, beta_grid and the C_F
+    grid; DGAP's from its own score's percentiles; the result and the curve are written, with no stop bar in
+    either. With a task runner, every setting runs on the tune flow's one pool: no setting starts a pool of its
+    own."""
     import json
 
     import pandas as pd
     from tests.prefect_harness import prefect_harness
 
-    from pipeline.evaluation import runner
+    import numpy as np
+
+    from pipeline.evaluation import flow, runner
     from pipeline.evaluation.flow import tune_flow
     from tests.params_helpers import default_params
     from tests.agents.agent_fakes import ScriptedPlanner, make_episode
     from tests.evaluation.test_runner import ConstantCritic
 
-    monkeypatch.setattr(
-        runner,
-        "components",
-        lambda spec: (ScriptedPlanner(), {k: ConstantCritic() for k in ("feasibility", "quality", "dgap")}),
-    )
+    class Spread(ConstantCritic):  # C_Q scores 1..9 by the candidate's number, DGAP 0..8
+        def __init__(self, offset):
+            self.offset = offset
+
+        def score(self, texts):
+            return np.array([float(t.split("#")[-1]) + self.offset if "#" in t else 9.0 for t in texts])
+
+    fakes = {"feasibility": ConstantCritic(), "quality": Spread(0.0), "dgap": Spread(-1.0)}
+    monkeypatch.setattr(runner, "components", lambda spec: (ScriptedPlanner(), fakes))
+    monkeypatch.setattr(flow, "components", runner.components)
+    data = tmp_path / "critic_data"
+    data.mkdir()
+    pd.DataFrame(
+        {"text": [f"candidate #{i}" for i in range(1, 10)] + ["impossible #0"], "feasible": [1] * 9 + [0]}
+    ).to_parquet(data / "validation.parquet")
     pools = []
     make = runner.make_task_runner
     monkeypatch.setattr(runner, "make_task_runner", lambda *a: pools.append(a) or make(*a))
@@ -66,10 +79,9 @@ def test_tune_flow_searches_each_grid_in_turn(tmp_path, apartment1, monkeypatch,
         update={
             "evaluation": p.evaluation.model_copy(
                 update=dict(
-                    tau_grid=[4.0, 6.0],
+                    threshold_percentiles=[25.0, 50.0],
                     beta_grid=[1.0, 4.0],
                     feasibility_threshold_grid=[0.5],
-                    dgap_threshold_grid=[2.0, 3.0],
                     validation_episodes=2,
                     task_runner=task_runner,
                     max_steps=20,
@@ -83,6 +95,7 @@ def test_tune_flow_searches_each_grid_in_turn(tmp_path, apartment1, monkeypatch,
             str(episodes),
             "unused",
             {},
+            str(data),
             str(tmp_path / "records"),
             str(tmp_path / "tuning.json"),
             str(tmp_path / "curve.csv"),
@@ -90,17 +103,21 @@ def test_tune_flow_searches_each_grid_in_turn(tmp_path, apartment1, monkeypatch,
     curve = pd.read_csv(tmp_path / "curve.csv")
     ddcg, dgap = curve[curve.method == "ddcg"], curve[curve.method == "dgap"]
     assert (
-        set(ddcg.tau) == {4.0, 6.0} and set(ddcg.beta) == {1.0, 4.0} and set(ddcg.feasibility_threshold) == {0.5, 0.6}
+        set(ddcg.tau) == {0.0, 3.0, 5.0}
+        and set(ddcg.beta) == {1.0, 4.0}
+        and set(ddcg.feasibility_threshold) == {0.5, 0.6}
     )
-    assert set(dgap.tau) == {2.0, 3.0}  # its own grid, not tau_grid
+    # C_Q's percentiles of the feasible candidates' 1..9; DGAP's of all ten, 0..8 (its infeasible one: clipped to 0)
+    assert set(dgap.tau) == {0.0, 1.25, 3.5}
+    assert result["threshold_grids"]["tau"]["values"] == {"none": 0.0, "p25": 3.0, "p50": 5.0}
     assert "stop_tau" not in curve.columns and not any("stop" in k for k in result)
     assert (curve.sr == 100.0).all()  # the scripted planner solves every episode and the critics pass all
     # every setting ties: the loosest thresholds and the larger beta win
     assert (result["tau"], result["beta"], result["feasibility_threshold"], result["dgap_threshold"]) == (
-        4.0,
+        0.0,
         4.0,
         0.5,
-        2.0,
+        0.0,
     )
     assert json.loads((tmp_path / "tuning.json").read_text())["validation_sr"] == 100.0
     assert len(pools) == (0 if task_runner == "threads" else len(curve))  # run_jobs made no pool of its own
