@@ -107,11 +107,11 @@ def compare(args) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "comparison.json").write_text(
-        json.dumps({"runs": runs, "reference": ref_name, "rows": table}, indent=2) + "\n"
+        json.dumps({"runs": list(runs), "reference": ref_name, "note": args.note, "rows": table}, indent=2) + "\n"
     )
     lines = [
         f"Validation, {table[0]['episodes'] if table else 0} tune episodes; b:c against `{ref_name}` "
-        "(b: only it solved), exact McNemar p.",
+        "(b: only it solved), exact McNemar p." + (f" {args.note}" if args.note else ""),
         "",
         "| method | protocol | SR (k/n) [95% CI] | mean steps | ends at step limit % | ends at planner stop % "
         "| candidates / step | expert among considered % | b:c, p |",
@@ -149,6 +149,7 @@ def main() -> None:
     c.add_argument("--runs", nargs="+", required=True, help="name=records_dir, the reference first")
     c.add_argument("--out", required=True)
     c.add_argument("--workers", type=int, default=2)
+    c.add_argument("--note", default="", help="what the runs are, for the table's first line")
     args = ap.parse_args()
     run(args) if args.cmd == "run" else compare(args)
 

@@ -7,7 +7,11 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-TABLES = {"table2": "reports/table2.md", "table3": "reports/table3.md"}
+TABLES = {
+    "table2": "reports/table2.md",
+    "table3": "reports/table3.md",
+    "episode_end": "reports/experiments/episode_end/comparison.md",  # scripts/compare_protocols.py
+}
 
 
 def table_body(md: str) -> str:

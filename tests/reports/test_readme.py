@@ -7,10 +7,14 @@ from pipeline.reports.readme import readme_blocks_current, spliced, table_body
 ROOT = Path(__file__).resolve().parents[2]
 
 
+END = "<!-- episode_end:start -->\n| e |\n<!-- episode_end:end -->\n"
+
+
 def _tables(tmp_path, two: str, three: str) -> Path:
-    (tmp_path / "reports").mkdir()
+    (tmp_path / "reports/experiments/episode_end").mkdir(parents=True)
     (tmp_path / "reports/table2.md").write_text(two)
     (tmp_path / "reports/table3.md").write_text(three)
+    (tmp_path / "reports/experiments/episode_end/comparison.md").write_text("Validation.\n\n| e |\n")
     return tmp_path
 
 
@@ -18,11 +22,12 @@ def test_splice_replaces_only_the_blocks(tmp_path):
     root = _tables(tmp_path, "# T2\n\nintro\n\n| a |\n|---|\n| 1 |\n\nverdict\n", "# T3\n| b |\n")
     readme = (
         "top\n<!-- table2:start -->\nold\n<!-- table2:end -->\nmid\n<!-- table3:start -->\n<!-- table3:end -->\nend\n"
+        + END
     )
     out = spliced(readme, root)
     assert out == (
         "top\n<!-- table2:start -->\n| a |\n|---|\n| 1 |\n\nverdict\n<!-- table2:end -->\n"
-        "mid\n<!-- table3:start -->\n| b |\n<!-- table3:end -->\nend\n"
+        "mid\n<!-- table3:start -->\n| b |\n<!-- table3:end -->\nend\n" + END
     )
     assert spliced(out, root) == out
 
