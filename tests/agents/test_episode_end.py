@@ -172,6 +172,9 @@ def test_no_method_considers_more_distinct_candidates_than_the_budget_in_a_step(
     planner = FreshPlanner()
     agent = _make(method, planner, critics, n_candidates=2, params={"candidate_budget": budget})
     rec = rollout(episode, agent, max_steps=3, seed=0)
+    assert rec.planner_errors == 0 and rec.agent_errors == 0  # nothing asked of the planner beyond the budget
+    if method != "lid_checked":  # its beam may not hold its first proposal; then the beam's last is over budget
+        assert not any(p.verdict == "over_budget" for s in rec.step_records for p in s.proposals)
     for s in rec.step_records:
         distinct = {p.action for p in s.proposals if p.verdict not in ("unused", "over_budget", "random_walk")}
         assert s.candidates_considered == len(distinct) <= budget
