@@ -13,6 +13,8 @@ Usage:
       [--critics feasibility quality]  (those the methods use; none for lid, lid_checked, inner_monologue,
       mldt, ddcg_oracle)
   python scripts/compare_protocols.py compare --runs old=DIR new8=DIR2 --out reports/experiments/episode_end
+  python scripts/compare_protocols.py versus --run DIR2 --ref ddcg --out reports/experiments/episode_end
+  python scripts/compare_protocols.py rejections --root data/records/tuning --out reports/experiments/episode_end
 """
 
 from __future__ import annotations
@@ -124,11 +126,77 @@ def compare(args) -> None:
             f"[{r['sr_ci'][0]}, {r['sr_ci'][1]}] | {r['mean_steps']} | {r['step_limit_pct']} | "
             f"{r['planner_stop_pct']} | {r['candidates_per_step'] if r['candidates_per_step'] is not None else '-'} "
             f"| {r['expert_in_considered_pct'] if r['expert_in_considered_pct'] is not None else '-'} | "
-            + ("-" if vs is None else f"{vs['b']}:{vs['c']}, p {vs['p']:.3f}")
+            + ("-" if vs is None else f"{vs['b']}:{vs['c']}, p {_p(vs['p'])}")
             + " |"
         )
     (out / "comparison.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+
+
+def versus(args) -> None:
+    """Within one run: each method paired with `--ref` on the same episodes, Holm over the family."""
+    from pipeline.reports.stats import adjust, by_episode, paired, wilson
+
+    data = _method_rows("run", Path(args.run))
+    if args.ref not in data:
+        raise SystemExit(f"no {args.ref} records under {args.run}")
+    ref = by_episode(data[args.ref])
+    tests = {m: paired(ref, by_episode(recs)) for m, recs in data.items() if m != args.ref}
+    adjust(list(tests.values()))
+    lines = [
+        f"Validation, {len(data[args.ref])} tune episodes, one run; b: only {args.ref} solved, c: only the row; "
+        "exact McNemar p, Holm over the rows." + (f" {args.note}" if args.note else ""),
+        "",
+        f"| method | SR (k/n) [95% CI] | b:c vs {args.ref} | p | Holm p |",
+        "|---|---|---|---|---|",
+    ]
+    rows = []
+    for m, recs in sorted(data.items(), key=lambda kv: -sum(bool(r["success"]) for r in kv[1])):
+        k, n = sum(bool(r["success"]) for r in recs), len(recs)
+        lo, hi = wilson(k, n)
+        t = tests.get(m)
+        cells = ["-", "-", "-"] if t is None else [f"{t.ref_only}:{t.other_only}", _p(t.p), _p(t.p_holm)]
+        lines.append(f"| {m} | {100 * k / n:.1f} ({k}/{n}) [{lo:.1f}, {hi:.1f}] | " + " | ".join(cells) + " |")
+        rows.append({"method": m, "successes": k, "episodes": n, **({} if t is None else t.as_dict())})
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "versus.json").write_text(json.dumps({"ref": args.ref, "note": args.note, "rows": rows}, indent=2) + "\n")
+    (out / "versus.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def rejections(args) -> None:
+    """Per setting folder under `--root` (tune's records: one folder per setting), each method's SR and the share of
+    judged candidates each critic rejected (pipeline.reports.critic_use)."""
+    from pipeline.reports.critic_use import rejection_shares
+
+    rows = []
+    for folder in sorted(p for p in Path(args.root).iterdir() if p.is_dir()):
+        for method, recs in _method_rows(folder.name, folder).items():
+            k = sum(bool(r["success"]) for r in recs)
+            shares = {key: (round(v, 1) if isinstance(v, float) else v) for key, v in rejection_shares(recs).items()}
+            rows.append({"setting": folder.name, "method": method, "successes": k, "episodes": len(recs), **shares})
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "rejections.json").write_text(json.dumps({"note": args.note, "rows": rows}, indent=2) + "\n")
+    lines = [
+        "Share of the candidates each critic judged that it rejected, per tune setting (validation)."
+        + (f" {args.note}" if args.note else ""),
+        "",
+        "| setting | method | SR (k/n) | C_F rejected % of judged | C_Q / DGAP score rejected % of judged |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['setting']} | {r['method']} | {r['successes']}/{r['episodes']} | {r['cf_rejected_pct']} "
+            f"({r['cf_judged']}) | {r['score_rejected_pct']} ({r['score_judged']}) |"
+        )
+    (out / "rejections.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def _p(p: float) -> str:
+    return "<0.001" if p < 0.001 else f"{p:.3f}"
 
 
 def _round(x):
@@ -150,8 +218,17 @@ def main() -> None:
     c.add_argument("--out", required=True)
     c.add_argument("--workers", type=int, default=2)
     c.add_argument("--note", default="", help="what the runs are, for the table's first line")
+    v = sub.add_parser("versus")
+    v.add_argument("--run", required=True, help="one records dir")
+    v.add_argument("--ref", default="ddcg")
+    v.add_argument("--out", required=True)
+    v.add_argument("--note", default="")
+    j = sub.add_parser("rejections")
+    j.add_argument("--root", required=True, help="a folder of records folders (tune's data/records/tuning)")
+    j.add_argument("--out", required=True)
+    j.add_argument("--note", default="")
     args = ap.parse_args()
-    run(args) if args.cmd == "run" else compare(args)
+    {"run": run, "compare": compare, "versus": versus, "rejections": rejections}[args.cmd](args)
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ TABLES = {
     "table2": "reports/table2.md",
     "table3": "reports/table3.md",
     "episode_end": "reports/experiments/episode_end/comparison.md",  # scripts/compare_protocols.py
+    "episode_end_versus": "reports/experiments/episode_end/versus.md",
 }
 
 

@@ -7,7 +7,10 @@ from pipeline.reports.readme import readme_blocks_current, spliced, table_body
 ROOT = Path(__file__).resolve().parents[2]
 
 
-END = "<!-- episode_end:start -->\n| e |\n<!-- episode_end:end -->\n"
+END = (
+    "<!-- episode_end:start -->\n| e |\n<!-- episode_end:end -->\n"
+    "<!-- episode_end_versus:start -->\n| v |\n<!-- episode_end_versus:end -->\n"
+)
 
 
 def _tables(tmp_path, two: str, three: str) -> Path:
@@ -15,6 +18,7 @@ def _tables(tmp_path, two: str, three: str) -> Path:
     (tmp_path / "reports/table2.md").write_text(two)
     (tmp_path / "reports/table3.md").write_text(three)
     (tmp_path / "reports/experiments/episode_end/comparison.md").write_text("Validation.\n\n| e |\n")
+    (tmp_path / "reports/experiments/episode_end/versus.md").write_text("One run.\n\n| v |\n")
     return tmp_path
 
 
