@@ -25,7 +25,7 @@ from pipeline.agents.base import (
     proposal_record,
     send_top,
 )
-from pipeline.agents.ddcg import Entry, GuidedAgent
+from pipeline.agents.ddcg import DEFAULT_BETA, DEFAULT_TAU, Entry, GuidedAgent
 from pipeline.env.actions import Action
 from pipeline.env.goals import RELATIONS, Goal, Predicate
 from pipeline.planners.base import Candidate
@@ -104,7 +104,7 @@ class DGAPAgent(GuidedAgent):
 
     method = "dgap"
 
-    def __init__(self, planner, discriminator, *, threshold: float = 7.0, beta: float = 1.0, **kw):
+    def __init__(self, planner, discriminator, *, threshold: float = DEFAULT_TAU, beta: float = DEFAULT_BETA, **kw):
         super().__init__(planner, **kw)
         if discriminator is None:
             raise ValueError("DGAP needs its discriminator (critics['dgap'])")

@@ -62,6 +62,10 @@ from pipeline.agents.base import (
 from pipeline.planners.base import Candidate, PlannerContext
 
 
+DEFAULT_TAU = 7.0  # C_Q's (and DGAP's) threshold where no tuned one is given; `tune` chooses the one used
+DEFAULT_BETA = 1.0  # Eq. 3's temperature, likewise
+
+
 @dataclass
 class Entry:
     """One distinct action proposed this step, with what the critics said about it."""
@@ -214,8 +218,8 @@ class DDCGAgent(GuidedAgent):
         feasibility=None,
         quality=None,
         *,
-        tau: float = 7.0,
-        beta: float = 1.0,
+        tau: float = DEFAULT_TAU,
+        beta: float = DEFAULT_BETA,
         use_cf: bool = True,
         use_cq: bool = True,
         feasibility_threshold: float = 0.5,

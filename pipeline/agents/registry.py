@@ -10,7 +10,7 @@ from pipeline.agents.baselines import (
     ProgPromptAgent,
     TreePlannerAgent,
 )
-from pipeline.agents.ddcg import DDCGAgent
+from pipeline.agents.ddcg import DEFAULT_BETA, DEFAULT_TAU, DDCGAgent
 from pipeline.agents.lid import LIDAgent
 from pipeline.agents.lid_checked import LIDCheckedAgent
 from pipeline.agents.oracle import OracleDDCGAgent
@@ -46,8 +46,6 @@ def needs_llm_backend(method: str, backend_type: str) -> str | None:
     return OPEN_LOOP_NEEDS_LLM.get(method) if backend_type == "local" else None
 
 
-DEFAULT_TAU = 7.0
-DEFAULT_BETA = 1.0
 DEFAULT_N_CANDIDATES = 4
 
 _CRITIC_ALIASES = {

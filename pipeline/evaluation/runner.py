@@ -24,6 +24,7 @@ from prefect.futures import as_completed
 from prefect.task_runners import ProcessPoolTaskRunner, ThreadPoolTaskRunner
 from tqdm import tqdm
 
+from pipeline.agents.ddcg import DEFAULT_BETA, DEFAULT_TAU
 from pipeline.records import append_records, read_records, records_path, write_records
 from pipeline.tasks.episode import Episode
 
@@ -37,8 +38,8 @@ class EvalSpec:
     num_candidates: int
     critic_dirs: dict = field(default_factory=dict)  # feasibility / quality / dgap -> checkpoint dir
     evaluation: dict = field(default_factory=dict)  # EvaluationParams dump
-    tau: float = 8.0
-    beta: float = 1.0
+    tau: float = DEFAULT_TAU
+    beta: float = DEFAULT_BETA
     dgap_threshold: float | None = None  # None: tau
     scoring: dict = field(default_factory=dict)  # CriticScoringParams dump (batching, int8, cache)
     torch_threads: int = 1
