@@ -86,6 +86,33 @@ stages:
       - reports/planner_train.json:
           cache: false
 
+  train_program_writer:  # ProgPrompt's and Tree-Planner's programs under the local backend
+    cmd: python stages/train_program_writer.py
+    deps:
+      - stages/train_program_writer.py
+      - *config
+      - *io
+      - *orchestration
+      - *provenance
+      - *env
+      - *tasks
+      - *text
+      - *planner_base
+      - *planner_local
+      - *reproducibility
+      - pipeline/planners/program_writer_flow.py
+      - pipeline/planners/program_writer.py
+      - pipeline/agents/program_executor.py
+      - data/episodes
+      - models/planner
+    params:
+      - planner.program_writer
+    outs:
+      - models/program_writer
+    metrics:
+      - reports/program_writer_train.json:
+          cache: false
+
   synthesize:
     cmd: python stages/synthesize.py train
     deps: &synth_deps
@@ -331,6 +358,7 @@ stages:
       - models/cq
       - models/cq_progress
       - models/dgap
+      - models/program_writer
       - reports/tuning.json
     params:
       - planner.backend

@@ -63,6 +63,18 @@ planner:
       epochs: 2.0
       validation_episodes: 40
       rollout_beams: 1
+  program_writer:  # ProgPrompt's and Tree-Planner's whole programs under the local backend
+    n_layer: 3
+    n_head: 4
+    n_embd: 96
+    max_length: 512
+    max_new_tokens: 160
+    epochs: 30.0
+    batch_size: 16
+    batches_by_length: false
+    learning_rate: 0.002
+    dropout: 0.0
+    seed: 0
   num_candidates: 4
 synthesis:
   seed: 0
@@ -152,7 +164,10 @@ evaluation:
   - 0.6
   - 0.7
   planner_timeout_s: 120.0
-  tree_planner_plans: 50  # as Tree-Planner samples (LLM backends only; it needs one)
+  tree_planner_plans: 50  # Tree-Planner's plan sampling, as its code (run.py:19-25, 104): N 50, temperature 0.8, top-p 0.95
+  tree_planner_temperature: 0.8
+  tree_planner_top_p: 0.95
+  tree_planner_restore: true  # as its code: backtracking restores the state (utils/exec_utils.py:203, 273-277)
   episodes_per_split:  # empty: every episode of each test split
   validation_episodes: 50  # of the validation split, for the tune stage
   task_runner: processes

@@ -92,8 +92,8 @@ class DaggerParams(Section):
     rollout_beams: int = Field(ge=1)  # beams of the policy while it gathers states (1: near-greedy, fast)
 
 
-class LocalPlannerParams(Section):
-    """The `local` GPT-2 policy, trained from scratch on the train split's expert steps."""
+class SmallLMParams(Section):
+    """A GPT-2 trained from scratch (pipeline.planners.local.train_local_planner)."""
 
     n_layer: int = Field(ge=1)
     n_head: int = Field(ge=1)
@@ -105,15 +105,28 @@ class LocalPlannerParams(Section):
     learning_rate: float = Field(gt=0)
     dropout: float = Field(ge=0.0, lt=1.0)
     seed: int
+
+
+class LocalPlannerParams(SmallLMParams):
+    """The `local` GPT-2 policy, trained from scratch on the train split's expert steps."""
+
     max_train_examples: int = Field(ge=10)
     history_shown: int | None = Field(ge=0)  # recent actions in the prompt; None: the whole history
     visited_rooms: bool  # the prompt lists the rooms visited so far
     dagger: DaggerParams
 
 
+class ProgramWriterParams(SmallLMParams):
+    """The `local` backend's program writer for ProgPrompt and Tree-Planner (pipeline.planners.program_writer),
+    trained from scratch on the train split's expert plans."""
+
+    max_new_tokens: int = Field(ge=8)  # the longest program it may write, in tokens
+
+
 class PlannerParams(Section):
     backend: PlannerBackend
     local: LocalPlannerParams
+    program_writer: ProgramWriterParams
     num_candidates: int = Field(ge=1)  # beam width / samples per proposal
 
 
@@ -233,6 +246,10 @@ class EvaluationParams(Section):
     feasibility_threshold_grid: list[Annotated[float, Field(gt=0, lt=1)]] = Field(min_length=1)  # then tuned
     planner_timeout_s: float | None = Field(gt=0)  # one planner call; above the backend's own retries
     tree_planner_plans: int = Field(ge=1)  # plans Tree-Planner samples and merges (the cost grows with it)
+    tree_planner_temperature: float = Field(gt=0)  # its plan sampling's temperature and nucleus
+    tree_planner_top_p: float = Field(gt=0, le=1)
+    # backtracking restores the simulator's state (undoing executed actions), as Tree-Planner's own code does
+    tree_planner_restore: bool
     episodes_per_split: int | None  # None: every episode of each test split
     validation_episodes: int = Field(ge=1)
     task_runner: Literal["processes", "threads", "sequential", "dask"]

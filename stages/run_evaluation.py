@@ -1,5 +1,5 @@
 """DVC stage evaluate: every method of Tables 2 and 3 on the test splits, and the planner alone on validation too;
-a method the planner backend cannot play is skipped (pipeline.agents.registry.needs_llm_backend). The main
+ProgPrompt and Tree-Planner read the program writer under the local backend. The main
 methods and the ablations run on one pool, a chunk of episodes running every method in one process, so that the
 planner's and critics' caches serve each state once for all of them. Not named evaluate.py: on sys.path it would
 shadow the `evaluate` package. Outs: data/records/main/ and data/records/ablations/."""
@@ -25,6 +25,7 @@ def body(p):
         ALL_CRITICS,
         "reports/tuning.json",
         records,
+        program_writer_dir="models/program_writer",
     )
     if "lid" in methods:  # the planner alone on validation too (issue: every split)
         evaluate_flow(

@@ -190,6 +190,18 @@ def proposal_record(c: Candidate, attempt: int) -> ProposalRecord:
     )
 
 
+def record_proposals(rec: StepRecord, cands: list[Candidate], attempt: int = 0) -> list[ProposalRecord]:
+    """Append the candidates to the step's proposals; returns their records (for their verdicts)."""
+    precs = [proposal_record(c, attempt) for c in cands]
+    rec.proposals.extend(precs)
+    return precs
+
+
+def candidate_key(c: Candidate) -> str:
+    """Which candidates are the same: the grounded action, else the text."""
+    return c.action.script() if c.action is not None else "text:" + c.text.strip()
+
+
 # ---------------------------------------------------------------------------------------------
 # What rollout and an agent exchange
 # ---------------------------------------------------------------------------------------------

@@ -29,7 +29,7 @@ from pipeline.agents.base import (
     send_top,
 )
 from pipeline.agents.walks import walk_targets
-from pipeline.agents.baselines import _key
+from pipeline.agents.base import candidate_key
 from pipeline.env.actions import Action
 from pipeline.env.environment import VirtualHomeEnv
 from pipeline.planners.base import Candidate
@@ -78,20 +78,20 @@ class LIDCheckedAgent(AgentBase):
             precs[0].verdict = "chosen"
             return Decision(action=first[0].action)
         precs[0].verdict = "infeasible"
-        tried = {_key(first[0])}
+        tried = {candidate_key(first[0])}
         wide = self.propose(ctx, self.n, rec)
         wprecs = [proposal_record(c, 1) for c in wide]
         rec.proposals.extend(wprecs)
         for p in wprecs:
             p.verdict = "unused"  # what is left after the chosen one
         for c, p in zip(wide, wprecs):
-            if _key(c) in tried:
+            if candidate_key(c) in tried:
                 p.verdict = "duplicate"
                 continue
             if len(tried) >= self.n:  # the top proposal came from outside this beam: the budget is spent
                 p.verdict = "over_budget"
                 continue
-            tried.add(_key(c))
+            tried.add(candidate_key(c))
             if self.passes(c, turn):
                 p.verdict = "chosen"
                 return Decision(action=c.action, reason="the top proposal failed LID's check")

@@ -3,16 +3,11 @@
 from __future__ import annotations
 
 from pipeline.agents.base import Agent
-from pipeline.agents.baselines import (
-    DGAPAgent,
-    InnerMonologueAgent,
-    MLDTAgent,
-    ProgPromptAgent,
-    TreePlannerAgent,
-)
+from pipeline.agents.baselines import DGAPAgent, InnerMonologueAgent, MLDTAgent
 from pipeline.agents.ddcg import DEFAULT_BETA, DEFAULT_TAU, DDCGAgent
 from pipeline.agents.lid import LIDAgent
 from pipeline.agents.lid_checked import LIDCheckedAgent
+from pipeline.agents.open_loop import ProgPromptAgent, TreePlannerAgent
 from pipeline.agents.oracle import ORACLE_METHODS, OracleDDCGAgent
 
 METHODS = (
@@ -32,20 +27,7 @@ METHODS = (
     "ddcg_oracle_cf",  # ours: the oracle as C_F, the learned C_Q
     "ddcg_oracle_cq",  # ours: the learned C_F, the oracle as C_Q
 )
-# Open-loop program writers: the `local` policy writes their plan by rolling out its own next actions on the
-# first observation, which it cannot update (it has no world model and an open-loop method gets no new
-# observation), so it soon repeats the action it just wrote or stops: a 0 there would measure our adapter.
-OPEN_LOOP_NEEDS_LLM = {
-    "progprompt": "needs an LLM backend: an open-loop program from the local policy, which cannot imagine "
-    "the effects of its own actions, ends after a few lines",
-    "tree_planner": "needs an LLM backend: plans sampled open loop from the local policy, which cannot "
-    "imagine the effects of its own actions, end after a few actions",
-}
-
-
-def needs_llm_backend(method: str, backend_type: str) -> str | None:
-    """Why `method` is not run with planner backend `backend_type` ('local', 'openai', 'hf'); None: it runs."""
-    return OPEN_LOOP_NEEDS_LLM.get(method) if backend_type == "local" else None
+OPEN_LOOP = ("progprompt", "tree_planner")  # whole programs first; under `local` the program writer writes them
 
 
 DEFAULT_N_CANDIDATES = 4
@@ -80,6 +62,7 @@ def make_agent(
     dgap_threshold: float | None = None,
     n_candidates: int | None = None,
     timeout_s: float | None = None,
+    program_writer=None,
     **method_kwargs,
 ) -> Agent:
     """Build one agent.
@@ -95,7 +78,10 @@ def make_agent(
     oracle and DGAP over their rounds, LID with its check over its beam, Inner Monologue after a failure.
     tau, beta (DDCG; DGAP's Eq. 3 uses the same beta) and dgap_threshold (DGAP, default tau) are chosen on
     validation by the caller. Every method ends an episode by base.EPISODE_END.
-    method_kwargs go to the agent's constructor (e.g. n_plans for tree_planner).
+    program_writer: the `local` backend's (pipeline.planners.program_writer.ProgramWriter), which ProgPrompt and
+    Tree-Planner need under that backend: the step policy cannot write a program (it would roll out its own
+    next actions on the first observation, which it cannot update). Tree-Planner's sampling, restoring and
+    plan count come from the evaluation section. method_kwargs go to the agent's constructor.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; known: {', '.join(METHODS)}")
@@ -134,10 +120,24 @@ def make_agent(
             **{**guided, "fallback": "best_rejected"},  # DDCG's walk is ours, not DGAP's
             **method_kwargs,
         )
+    if method in OPEN_LOOP and program_writer is None and getattr(planner, "name", "") == "local":
+        raise ValueError(
+            f"{method} under the local planner backend needs its program writer (models/program_writer: "
+            "`dvc repro train_program_writer`)"
+        )
     if method == "progprompt":
-        return ProgPromptAgent(planner, timeout_s=timeout, **method_kwargs)
+        return ProgPromptAgent(planner, writer=program_writer, timeout_s=timeout, **method_kwargs)
     if method == "tree_planner":
-        return TreePlannerAgent(planner, n_candidates=n, timeout_s=timeout, **method_kwargs)
+        tree = dict(
+            n_plans=ev.tree_planner_plans,
+            temperature=ev.tree_planner_temperature,
+            top_p=ev.tree_planner_top_p,
+            restore_on_backtrack=ev.tree_planner_restore,
+            decider="planner",  # Tree-Planner's grounded deciding asks the LM at each fork
+        )
+        return TreePlannerAgent(
+            planner, n_candidates=n, writer=program_writer, timeout_s=timeout, **{**tree, **method_kwargs}
+        )
     if method == "mldt":
         return MLDTAgent(planner, timeout_s=timeout, **method_kwargs)
     ddcg_kw = dict(tau=tau, beta=beta, feasibility_threshold=ev.feasibility_threshold, **guided, **method_kwargs)

@@ -3,17 +3,17 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import pandas as pd
 from prefect import flow
 
-from pipeline.agents.registry import needs_llm_backend
 from pipeline.config import Params
 from pipeline.evaluation.runner import EvalSpec, components, make_task_runner, run_jobs
 from pipeline.evaluation.thresholds import critic_grids, validation_candidates
 from pipeline.io import read_parquet, write_json
-from pipeline.records import read_records, summarize, write_not_run
+from pipeline.records import read_records, summarize
 
 TEST_SPLITS = ("in_distribution", "novel_scenes", "novel_tasks")
 # ddcg_cq_progress and the oracle rows (ours) run with DDCG's tuned tau, beta and C_F threshold
@@ -201,17 +201,13 @@ def evaluate_flow(
     critic_dirs: dict[str, str],
     tuning_path: str,
     records_dir: str | dict[str, str],
+    program_writer_dir: str | None = None,
 ) -> dict:
     """`records_dir`: one folder, or a folder per method (main methods and ablations run in one pool, so a chunk
-    of episodes runs every method in one process and its planner and critic caches serve them all)."""
+    of episodes runs every method in one process and its planner and critic caches serve them all).
+    `program_writer_dir`: the local backend's program writer, which ProgPrompt and Tree-Planner need there."""
     tuning = json.loads(Path(tuning_path).read_text())
     ev = params.evaluation
-    backend = params.planner.backend.type
-    skipped = {m: why for m in methods if (why := needs_llm_backend(m, backend)) is not None}
-    for m, why in skipped.items():
-        print(f"{m}: not run with the {backend!r} planner backend ({why})")
-        write_not_run(records_dir[m] if isinstance(records_dir, dict) else records_dir, m, why)  # shown in the tables
-    methods = [m for m in methods if m not in skipped]
     rows = {s: episode_rows(episodes_dir, s, ev.episodes_per_split) for s in splits}
     spec = make_spec(
         params,
@@ -222,6 +218,7 @@ def evaluate_flow(
         tuning.get("dgap_threshold"),
         tuning.get("feasibility_threshold"),
     )
+    spec = replace(spec, program_writer_dir=program_writer_dir)
     jobs = [(m, s) for m in methods for s in splits]
     paths = run_jobs(
         jobs, rows, spec, records_dir, task_runner=ev.task_runner, workers=ev.workers, dask_address=ev.dask_address

@@ -46,6 +46,7 @@ class EvalSpec:
     dgap_threshold: float | None = None  # None: tau
     scoring: dict = field(default_factory=dict)  # CriticScoringParams dump (batching, int8, cache)
     torch_threads: int = 1
+    program_writer_dir: str | None = None  # the local backend's program writer (ProgPrompt, Tree-Planner)
 
 
 def episode_seed(seed: int, method: str, episode_id: str) -> int:
@@ -134,14 +135,29 @@ def components(spec: EvalSpec):
     return _COMPONENTS[key]
 
 
+_WRITERS: dict = {}  # per process: the program writer by directory
+
+
+def program_writer(spec: EvalSpec):
+    """The local backend's program writer, loaded once per process; None for the chat backends (their planner
+    writes programs) or when the spec names none."""
+    if spec.program_writer_dir is None or spec.planner_backend.get("type", "local") != "local":
+        return None
+    if spec.program_writer_dir not in _WRITERS:
+        from pipeline.planners.program_writer import ProgramWriter
+
+        _WRITERS.clear()
+        _WRITERS[spec.program_writer_dir] = ProgramWriter(spec.program_writer_dir)
+    return _WRITERS[spec.program_writer_dir]
+
+
 def run_episodes(spec: EvalSpec, method: str, rows: list[dict], key: str = "") -> list[dict]:
-    from pipeline.agents.registry import make_agent
+    from pipeline.agents.registry import OPEN_LOOP, make_agent
     from pipeline.agents.rollout import rollout
     from pipeline.config import EvaluationParams
 
     planner, critics = components(spec)
     ev = EvaluationParams(**spec.evaluation)
-    kwargs = {"n_plans": ev.tree_planner_plans} if method == "tree_planner" else {}
     agent = make_agent(
         method,
         planner,
@@ -151,7 +167,7 @@ def run_episodes(spec: EvalSpec, method: str, rows: list[dict], key: str = "") -
         beta=spec.beta,
         dgap_threshold=spec.dgap_threshold,
         n_candidates=spec.num_candidates,
-        **kwargs,
+        program_writer=program_writer(spec) if method in OPEN_LOOP else None,
     )
     out = []
     for row in rows:

@@ -17,7 +17,7 @@ import math
 import random
 import re
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from functools import lru_cache
 from pathlib import Path
 
@@ -45,13 +45,19 @@ class CheckpointError(RuntimeError):
 MAX_ID_TOKEN = 1000  # every number below this is one token (ids are renumbered by first mention, see anonymize_ids)
 
 
-def build_tokenizer(texts: list[str]) -> PreTrainedTokenizerFast:
+def build_tokenizer(texts: list[str], base: PreTrainedTokenizerFast | None = None) -> PreTrainedTokenizerFast:
     """Word-level vocabulary: the names and verbs of the training texts, and every id 0..MAX_ID_TOKEN-1
     as one token, so that writing an id is copying one token from the prompt (ids of held-out
-    apartments included) instead of spelling it digit by digit."""
+    apartments included) instead of spelling it digit by digit. With `base`, its vocabulary keeps its ids and
+    the texts' new words come after it (a warm start's embeddings stay where they were)."""
     pre = pre_tokenizers.Whitespace()
     words = dict.fromkeys(w for t in texts for w, _ in pre.pre_tokenize_str(t) if not w.isdigit())
-    vocab = {w: i for i, w in enumerate([*SPECIALS, *(str(n) for n in range(MAX_ID_TOKEN)), *words])}
+    if base is None:
+        vocab = {w: i for i, w in enumerate([*SPECIALS, *(str(n) for n in range(MAX_ID_TOKEN)), *words])}
+    else:
+        vocab = base.get_vocab()
+        new, first = [w for w in words if w not in vocab], len(vocab)
+        vocab.update((w, first + i) for i, w in enumerate(new))
     tok = Tokenizer(models.WordLevel(vocab=vocab, unk_token="[UNK]"))
     tok.pre_tokenizer = pre
     return PreTrainedTokenizerFast(
@@ -193,16 +199,17 @@ def train_local_planner(
     *,
     init_from: str | Path | None = None,
     epochs: float | None = None,
+    new_words: bool = False,
 ) -> dict:
     """Train a GPT-2 with transformers' Trainer (from a config, or on from the checkpoint in `init_from`, whose
-    tokenizer is kept); save model, tokenizer and meta to out_dir. The same inputs and packages give the same
+    tokenizer is kept, with the training texts' `new_words` added); save model, tokenizer and meta to out_dir. The same inputs and packages give the same
     checkpoint bytes on any machine with the same CPU kernels."""
     with reproducible_torch():
-        return _train_local_planner(train, val, params, Path(out_dir), init_from, epochs or params.epochs)
+        return _train_local_planner(train, val, params, Path(out_dir), init_from, epochs or params.epochs, new_words)
 
 
 def _train_local_planner(
-    train: list[TrainExample], val: list[TrainExample], params, out_dir: Path, init_from, epochs: float
+    train: list[TrainExample], val: list[TrainExample], params, out_dir: Path, init_from, epochs: float, new_words
 ) -> dict:
     from datasets import Dataset
     from transformers import Trainer, TrainingArguments, set_seed
@@ -211,6 +218,9 @@ def _train_local_planner(
     if init_from is not None:
         tokenizer = PreTrainedTokenizerFast.from_pretrained(init_from, local_files_only=True)
         model = GPT2LMHeadModel.from_pretrained(init_from, local_files_only=True)
+        if new_words:
+            tokenizer = build_tokenizer([e.prompt + " " + e.target for e in train], base=tokenizer)
+            model.resize_token_embeddings(len(tokenizer))
     else:
         tokenizer = build_tokenizer([e.prompt + " " + e.target for e in train])
         model = GPT2LMHeadModel(_gpt2_config(params, tokenizer))
@@ -261,11 +271,10 @@ def _train_local_planner(
     val_loss = float(trainer.evaluate()["eval_loss"]) if len(val_ds) else float("nan")
     model.save_pretrained(out_dir)
     tokenizer.save_pretrained(out_dir)
-    fmt = PromptFormat.from_params(params)
     meta = {
         "rendering": RENDERING_VERSION,
         "ids": ID_SCHEME,
-        "prompt": {"history_shown": fmt.history_shown, "visited_rooms": fmt.visited_rooms},
+        **({"prompt": asdict(PromptFormat.from_params(params))} if hasattr(params, "history_shown") else {}),
         "train_examples": len(train),
         "val_examples": len(val),
         "epochs": epochs,

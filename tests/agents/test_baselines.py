@@ -16,7 +16,7 @@ from agent_fakes import (
 
 from pipeline.agents.registry import METHODS, make_agent
 from pipeline.agents.rollout import rollout
-from pipeline.agents.baselines import InnerMonologueAgent, MLDTAgent, ProgPromptAgent, TreePlannerAgent, _subgoal_order
+from pipeline.agents.baselines import InnerMonologueAgent, MLDTAgent, _subgoal_order
 from pipeline.env import VirtualHomeEnv
 
 PUTIN = "[PUTIN] <plate> (2001) <microwave> (297)"
@@ -101,84 +101,6 @@ def test_dgap_chooses_by_ddcgs_eq3_with_its_one_score_and_ddcgs_beta(episode, be
     ddcg = make_agent("ddcg", ScriptedPlanner(table=table), critics, ev_params(), tau=5.0, beta=beta, n_candidates=2)
     assert rollout(episode, dgap, max_steps=1, seed=0).step_records[0].action == (a, b)[expected]
     assert rollout(episode, ddcg, max_steps=1, seed=0, env=env).step_records[0].action == (a, b)[expected]
-
-
-def test_progprompt_asserts_the_state_its_line_needs(episode):
-    """The original's programs assert e.g. ('microwave' is 'closed') else close('microwave') before an open."""
-    program = [EXPERT[2], EXPERT[3], EXPERT[3]]  # walk to the microwave, open it, open it again
-    rec = rollout(episode, ProgPromptAgent(ScriptedPlanner(program=program)), max_steps=70, seed=0)
-    assert [s.action for s in rec.step_records if s.action] == [
-        EXPERT[2],
-        EXPERT[3],
-        "[CLOSE] <microwave> (297)",
-        EXPERT[3],
-    ]
-    assert rec.n_sent == rec.n_executed == 4
-    assert "assert(microwave(297) is closed) failed; recovery: close microwave(297)" in rec.step_records[2].reason
-
-
-def test_progprompt_runs_one_program_open_loop_and_its_assertions_recover(episode):
-    # the program forgets to walk to the plate and to open the microwave
-    program = [EXPERT[1], EXPERT[2], EXPERT[4]]
-    planner = ScriptedPlanner(program=program)
-    rec = rollout(episode, ProgPromptAgent(planner), max_steps=70, seed=0)
-    assert rec.success and rec.n_sent == rec.n_executed == 5 and rec.planner_calls == 1
-    reasons = [s.reason for s in rec.step_records]
-    assert "assert(close to plate(2001)) failed; recovery: walk plate(2001)" in reasons[0]
-    assert "assert(microwave(297) is opened) failed; recovery: open microwave(297)" in reasons[3]
-
-    bare = rollout(episode, ProgPromptAgent(ScriptedPlanner(program=program), assertions=False), max_steps=70, seed=0)
-    assert not bare.success and bare.stop_reason == "plan_end" and bare.n_sent == 3 and bare.any_failure
-
-
-def test_progprompt_assertion_recovery_does_not_loop(episode):
-    # grab a plate we cannot reach after a recovery that fails: each assertion fires once per line
-    program = ["[GRAB] <microwave> (297)"]
-    rec = rollout(episode, ProgPromptAgent(ScriptedPlanner(program=program)), max_steps=70, seed=0)
-    assert rec.stop_reason == "plan_end" and rec.n_sent == 2  # walk (recovery), then the line itself
-
-
-def test_tree_planner_tries_the_sibling_when_a_child_fails(episode):
-    bad = "[GRAB] <microwave> (297)"
-    planner = ScriptedPlanner(table={(): [(bad, -0.1), (EXPERT[0], -0.2)], (short(bad),): [("done", 0.0)]})
-    agent = TreePlannerAgent(planner, n_plans=6, n_candidates=2)
-    rec = rollout(episode, agent, max_steps=70, seed=1)
-    first, second = rec.step_records[0], rec.step_records[1]
-    assert first.action == bad and first.outcome == "failed" and not second.restored and second.action == EXPERT[0]
-    assert rec.success and rec.n_sent == len(EXPERT) + 1
-
-
-def test_tree_planner_backtracks_to_an_earlier_fork_by_restoring_the_snapshot(episode):
-    detour, bad = "[WALK] <kitchen_counter> (230)", "[GRAB] <microwave> (297)"
-    table = {
-        (): [(detour, -0.1), (EXPERT[0], -1.0)],
-        (short(detour),): [(bad, 0.0)],
-        (short(detour), short(bad)): [("done", 0.0)],
-    }
-    agent = TreePlannerAgent(ScriptedPlanner(table=table), n_plans=8, n_candidates=2)
-    rec = rollout(episode, agent, max_steps=70, seed=0)
-    assert [s.action for s in rec.step_records[:3]] == [detour, bad, EXPERT[0]]
-    assert rec.step_records[1].outcome == "failed" and rec.step_records[2].restored
-    assert "backtracked" in rec.step_records[2].reason
-    assert rec.success and rec.n_sent == len(EXPERT) + 2
-
-
-def test_tree_planner_without_restoring_re_samples_then_stops(episode):
-    detour, bad = "[WALK] <kitchen_counter> (230)", "[GRAB] <microwave> (297)"
-    table = {(): [(detour, 0.0)], (short(detour),): [(bad, 0.0)], (short(detour), short(bad)): [("done", 0.0)]}
-    agent = TreePlannerAgent(
-        ScriptedPlanner(table=table), n_plans=2, n_candidates=1, restore_on_backtrack=False, max_replans=1
-    )
-    rec = rollout(episode, agent, max_steps=70, seed=0)
-    assert rec.stop_reason == "tree_exhausted" and not any(s.restored for s in rec.step_records)
-
-
-def test_tree_planner_grounded_decider_asks_the_planner_at_a_fork(episode):
-    detour = "[WALK] <kitchen_counter> (230)"
-    planner = ScriptedPlanner(table={(): [(detour, -0.1), (EXPERT[0], -0.1)]})
-    agent = TreePlannerAgent(planner, n_plans=8, n_candidates=2, decider="planner")
-    rec = rollout(episode, agent, max_steps=70, seed=0)
-    assert rec.success and any(p.verdict == "decider" for p in rec.step_records[0].proposals)
 
 
 def test_mldt_gives_the_planner_one_sub_goal_at_a_time_in_task_order(apartment1):

@@ -9,7 +9,6 @@ from agent_fakes import EXPERT, ScriptedPlanner, TableQuality, TruthFeasibility,
 from pipeline.agents.base import NOT_DONE
 from pipeline.agents.registry import METHODS, make_agent
 from pipeline.agents.rollout import rollout
-from pipeline.agents.registry import needs_llm_backend
 from pipeline.env import VirtualHomeEnv
 from pipeline.text import candidate_text
 
@@ -256,12 +255,3 @@ def test_cq_never_scores_a_candidate_that_cf_rejected(episode):
     assert rejected and all(p.quality is None for p in rejected)
     assert len(cq.actions) == len(passed) and cq.actions.count(short(PUTIN)) == 1  # only after the open
     assert rec.success
-
-
-# -- methods the local policy cannot play --------------------------------------------------------
-def test_open_loop_methods_need_an_llm_backend_only_under_local():
-    for m in METHODS:
-        why = needs_llm_backend(m, "local")
-        assert (why is not None) == (m in ("progprompt", "tree_planner"))
-        assert why is None or why.startswith("needs an LLM backend")
-        assert needs_llm_backend(m, "openai") is None and needs_llm_backend(m, "hf") is None

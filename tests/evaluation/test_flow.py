@@ -1,5 +1,7 @@
 """How the `tune` stage picks tau and beta from validation scores."""
 
+from pathlib import Path
+
 import pytest
 
 from pipeline.evaluation.flow import best_setting
@@ -134,9 +136,9 @@ def test_an_episode_subset_is_spread_over_the_splits_blocks():
     assert spread(list(range(5)), None) == spread(list(range(5)), 9) == list(range(5))
 
 
-def test_evaluate_skips_the_methods_the_local_policy_cannot_play(tmp_path, apartment1, monkeypatch):
-    """Under the `local` backend ProgPrompt and Tree-Planner are not run (registry.needs_llm_backend); under
-    `openai` they are, here with a scripted planner in place of the chat model."""
+def test_evaluate_gives_the_open_loop_methods_the_program_writer_under_local(tmp_path, apartment1, monkeypatch):
+    """Under the `local` backend ProgPrompt and Tree-Planner run on the program writer the flow names; under
+    `openai` the planner writes their programs (a scripted planner in place of the chat model)."""
     import json
 
     import pandas as pd
@@ -145,20 +147,25 @@ def test_evaluate_skips_the_methods_the_local_policy_cannot_play(tmp_path, apart
     from pipeline.evaluation import runner
     from pipeline.evaluation.flow import evaluate_flow
     from tests.agents.agent_fakes import ScriptedPlanner, make_episode
+    from tests.agents.test_open_loop import PROGRAM, ScriptedWriter
     from tests.evaluation.test_runner import ConstantCritic
     from tests.params_helpers import default_params
 
+    local, chat = ScriptedPlanner(), ScriptedPlanner()
+    local.name = "local"
+    critics = {k: ConstantCritic() for k in ("feasibility", "quality", "dgap")}
     monkeypatch.setattr(
-        runner,
-        "components",
-        lambda spec: (ScriptedPlanner(), {k: ConstantCritic() for k in ("feasibility", "quality", "dgap")}),
+        runner, "components", lambda spec: (local if spec.planner_backend["type"] == "local" else chat, critics)
     )
+    asked = []
+    monkeypatch.setattr(runner, "_WRITERS", {"models/writer": ScriptedWriter(PROGRAM)})
+    real = runner.program_writer
+    monkeypatch.setattr(runner, "program_writer", lambda spec: asked.append(spec.program_writer_dir) or real(spec))
     episodes = tmp_path / "episodes"
     episodes.mkdir()
     pd.DataFrame([make_episode(apartment1, episode_id="t-0").to_row()]).to_parquet(episodes / "in_distribution.parquet")
     (tmp_path / "tuning.json").write_text(json.dumps({"tau": 5.0, "beta": 1.0, "dgap_threshold": 3.0}))
     methods = ["lid", "progprompt", "tree_planner"]
-    ran = {}
     for backend in ("local", "openai"):
         p = default_params(
             planner={"backend": {"type": backend}},
@@ -174,6 +181,11 @@ def test_evaluate_skips_the_methods_the_local_policy_cannot_play(tmp_path, apart
                 {},
                 str(tmp_path / "tuning.json"),
                 str(tmp_path / backend),
+                program_writer_dir="models/writer",
             )
-        ran[backend] = sorted(k.split("/")[0] for k in out)
-    assert ran == {"local": ["lid"], "openai": sorted(methods)}
+        assert sorted(k.split("/")[0] for k in out) == sorted(methods)
+        solved = {
+            m: json.loads(Path(out[f"{m}/in_distribution"]).read_text().splitlines()[0])["success"] for m in methods
+        }
+        assert solved == {m: True for m in methods}
+    assert asked == ["models/writer"] * 4  # progprompt and tree_planner, once per backend (openai's: None)
