@@ -99,6 +99,7 @@ stages:
       - *text
       - *planner_base
       - *planner_local
+      - *planner_beam
       - *reproducibility
       - pipeline/planners/program_writer_flow.py
       - pipeline/planners/program_writer.py

@@ -69,6 +69,7 @@ planner:
     n_embd: 96
     max_length: 512
     max_new_tokens: 160
+    frequency_penalty: 0.15
     epochs: 30.0
     batch_size: 16
     batches_by_length: false

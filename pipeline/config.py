@@ -121,6 +121,7 @@ class ProgramWriterParams(SmallLMParams):
     trained from scratch on the train split's expert plans."""
 
     max_new_tokens: int = Field(ge=8)  # the longest program it may write, in tokens
+    frequency_penalty: float = Field(ge=0)  # ProgPrompt's decoding (run_eval.py:193-197): 0.15
 
 
 class PlannerParams(Section):

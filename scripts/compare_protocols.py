@@ -10,7 +10,8 @@ splits are never read.
 
 Usage:
   python scripts/compare_protocols.py run --out DIR [--methods lid ddcg] [--episodes 50] [--budget 8]
-      [--fallback walk] [--tuning reports/experiments/episode_end/tuning.json]
+      [--fallback walk] [--tuning reports/experiments/episode_end/tuning.json] [--no-restore]
+      [--program-writer models/program_writer]
       [--critics feasibility quality]  (those the methods use; none for lid, lid_checked, inner_monologue,
       mldt, ddcg_oracle)
   python scripts/compare_protocols.py compare --runs old=DIR new8=DIR2 --out reports/experiments/episode_end
@@ -21,6 +22,7 @@ Usage:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -38,6 +40,8 @@ def run(args) -> None:
 
     params = load_params()
     changes = {"candidate_budget": args.budget, "fallback": args.fallback}  # params keys of the new protocol only
+    if args.no_restore:
+        changes["tree_planner_restore"] = False
     changes = {k: v for k, v in changes.items() if v is not None}
     if changes:
         ev = params.evaluation.model_copy(update=changes)
@@ -52,6 +56,7 @@ def run(args) -> None:
         tuning.get("dgap_threshold"),
         tuning.get("feasibility_threshold"),
     )
+    spec = dataclasses.replace(spec, program_writer_dir=args.program_writer)
     rows = {"validation": episode_rows("data/episodes", "validation", args.episodes)}
     run_jobs([(m, "validation") for m in args.methods], rows, spec, args.out, workers=args.workers)
     print(f"records under {args.out}")
@@ -230,6 +235,8 @@ def main() -> None:
     r.add_argument("--tuning", default="reports/tuning.json", help="tau, beta and thresholds from this file")
     r.add_argument("--workers", type=int, default=2)
     r.add_argument("--critics", nargs="*", default=["feasibility", "quality", "dgap"], help="those to load")
+    r.add_argument("--program-writer", default="models/program_writer", help="ProgPrompt's and Tree-Planner's")
+    r.add_argument("--no-restore", action="store_true", help="Tree-Planner's backtracking without restoring")
     c = sub.add_parser("compare")
     c.add_argument("--runs", nargs="+", required=True, help="name=records_dir, the reference first")
     c.add_argument("--out", required=True)

@@ -275,9 +275,10 @@ class TreePlannerAgent(AgentBase):
     was reached and try the parent's next child, up the tree. A leaf ends the episode ('plan_end');
     an exhausted tree is re-sampled from the current state up to `max_replans` times, then
     'tree_exhausted'. Differences: the original asks the LLM to decide at each fork from the
-    observation (our `decider="planner"`); restoring the simulator's state to undo executed
-    actions is possible only in simulation (`restore_on_backtrack=False` turns it off: backtracking
-    then only reaches siblings at the current state, then re-samples). The paper samples N = 50
+    observation (our `decider="planner"`, which the registry uses). Restoring the state on backtracking
+    is what Tree-Planner's code does (utils/exec_utils.py:203, 273-277), a privilege of simulation;
+    `restore_on_backtrack=False` turns it off: backtracking then only reaches siblings at the current
+    state, then re-samples. The paper samples N = 50
     plans (N = 25 too) per task; `n_plans` defaults to that, and params' `tree_planner_plans` sets it.
     A leaf of the tree is where a sampled plan ended, at its stop (open loop; EPISODE_END).
     With a `writer` (the `local` backend) the plans are its programs, sampled with `temperature` and `top_p`

@@ -202,8 +202,9 @@ def train_local_planner(
     new_words: bool = False,
 ) -> dict:
     """Train a GPT-2 with transformers' Trainer (from a config, or on from the checkpoint in `init_from`, whose
-    tokenizer is kept, with the training texts' `new_words` added); save model, tokenizer and meta to out_dir. The same inputs and packages give the same
-    checkpoint bytes on any machine with the same CPU kernels."""
+    tokenizer is kept, grown by the training texts' words it lacks with `new_words`); save model, tokenizer and
+    meta to out_dir. The same inputs and packages give the same checkpoint bytes on any machine with the same
+    CPU kernels."""
     with reproducible_torch():
         return _train_local_planner(train, val, params, Path(out_dir), init_from, epochs or params.epochs, new_words)
 

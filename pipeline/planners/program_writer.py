@@ -15,9 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from transformers import GPT2LMHeadModel, PreTrainedTokenizerFast
+from transformers import GPT2LMHeadModel, LogitsProcessor, LogitsProcessorList, PreTrainedTokenizerFast
 
-from pipeline.env.actions import ARITY, Action
+from pipeline.env.actions import ARITY, PAPER_PRIMITIVES, Action
 from pipeline.env.observation import Observation
 from pipeline.env.parser import parse_action
 from pipeline.planners.local import (
@@ -79,8 +79,47 @@ def apartment_objects(state) -> list[str]:
 
 
 def writer_prompt(goal_text: str, observation: Observation, goal_classes: set[str], objects: list[str]) -> str:
+    """The first observation (the goal first, as the step policy reads it), the objects, and the task again last,
+    where ProgPrompt's prompt ends with the task's `def` line."""
     text = render_state(goal_text, observation, [], goal_classes) + " | objects: " + " ".join(objects)
-    return anonymize_ids(text)[0] + SEP
+    return anonymize_ids(text + " | task: " + goal_text)[0] + SEP
+
+
+class ProgramGrammar(LogitsProcessor):
+    """Each line one of the paper's verbs followed by as many of the apartment's classes as it takes, lines joined
+    by ';' (the step policy's decoding is held to its grammar the same way), and ProgPrompt's frequency penalty:
+    each token's logit lowered by `frequency_penalty` times its count in the program so far."""
+
+    def __init__(self, tokenizer, objects: list[str], n_prompt: int, frequency_penalty: float = 0.0, size=None):
+        vocab = tokenizer.get_vocab()
+        size = size or len(tokenizer)
+        self.arity = {vocab[v.lower()]: ARITY[v] for v in PAPER_PRIMITIVES if v.lower() in vocab}
+        self.sep, self.eos = vocab[LINE_SEP.strip()], tokenizer.eos_token_id
+        self.n_prompt, self.penalty = n_prompt, frequency_penalty
+
+        def mask(ids) -> torch.Tensor:
+            m = torch.zeros(size, dtype=torch.bool)
+            m[list(ids)] = True
+            return m
+
+        self.verbs = mask(self.arity)
+        self.classes = mask(vocab[c] for c in objects if c in vocab)
+        self.end = mask((self.sep, self.eos))
+
+    def allowed(self, program: list[int]) -> torch.Tensor:
+        line = program[len(program) - program[::-1].index(self.sep) :] if self.sep in program else program
+        if not line:
+            return self.verbs
+        return self.classes if len(line) - 1 < self.arity.get(line[0], 0) else self.end
+
+    def __call__(self, input_ids: torch.LongTensor, scores: torch.FloatTensor) -> torch.FloatTensor:
+        for row in range(input_ids.shape[0]):
+            program = input_ids[row, self.n_prompt :].tolist()
+            if self.penalty and program:
+                counts = torch.bincount(torch.tensor(program), minlength=scores.shape[1])
+                scores[row] -= self.penalty * counts.to(scores.dtype)
+            scores[row, ~self.allowed(program)] = -float("inf")
+        return scores
 
 
 def expert_program(episode, obs: Observation) -> list[str]:
@@ -108,7 +147,7 @@ def train_program_writer(
     meta = train_local_planner(train, val, params, out_dir, init_from=init_from, new_words=True)
     meta_path = Path(out_dir) / META_FILE
     stored = json.loads(meta_path.read_text())
-    stored.update(kind=KIND, max_new_tokens=params.max_new_tokens)
+    stored.update(kind=KIND, max_new_tokens=params.max_new_tokens, frequency_penalty=params.frequency_penalty)
     meta_path.write_text(json.dumps(stored, indent=2) + "\n")
     return {**meta, "kind": KIND}
 
@@ -136,6 +175,7 @@ class ProgramWriter:
             raise CheckpointError(f"{model_dir}: cannot load the program writer ({type(e).__name__}: {e})") from None
         self.meta = meta
         self.max_new_tokens = int(meta["max_new_tokens"])
+        self.frequency_penalty = float(meta["frequency_penalty"])
 
     def write(
         self,
@@ -156,7 +196,10 @@ class ProgramWriter:
         prompt = writer_prompt(goal_text, observation, goal_classes, objects)
         ids = self.tokenizer(prompt, add_special_tokens=False, return_tensors="pt")["input_ids"]
         ids = ids[:, -(self.model.config.n_positions - self.max_new_tokens) :]
-        sampling = {} if temperature is None else {"do_sample": True, "temperature": temperature, "top_p": top_p}
+        sampling = {} if temperature is None else {"temperature": temperature, "top_p": top_p}
+        grammar = ProgramGrammar(
+            self.tokenizer, objects, ids.shape[1], self.frequency_penalty, self.model.config.vocab_size
+        )
         with torch.no_grad(), torch.random.fork_rng():
             torch.manual_seed(seed)
             out = self.model.generate(
@@ -165,9 +208,10 @@ class ProgramWriter:
                 max_new_tokens=self.max_new_tokens,
                 num_return_sequences=n,
                 do_sample=temperature is not None,
+                logits_processor=LogitsProcessorList([grammar]),
                 eos_token_id=self.tokenizer.eos_token_id,
                 pad_token_id=self.tokenizer.pad_token_id,
-                **{k: v for k, v in sampling.items() if k != "do_sample"},
+                **sampling,
             )
         texts = [detokenize(self.tokenizer.convert_ids_to_tokens(seq[ids.shape[1] :].tolist())) for seq in out]
         return [split_program(t) for t in texts]

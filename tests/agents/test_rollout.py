@@ -9,7 +9,7 @@ from agent_fakes import EXPERT, FlakyPlanner, ScriptedPlanner, TableQuality, Tru
 from pipeline.agents.base import EpisodeRecord
 from pipeline.agents.registry import make_agent
 from pipeline.agents.rollout import rollout
-from pipeline.agents.baselines import ProgPromptAgent
+from pipeline.agents.open_loop import ProgPromptAgent
 from pipeline.agents.lid import LIDAgent
 from pipeline.agents.ddcg import DDCGAgent
 from pipeline.env import VirtualHomeEnv

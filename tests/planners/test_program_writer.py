@@ -110,3 +110,24 @@ def test_checkpoint_errors(trained, tmp_path):
     (garbage / "model.safetensors").write_bytes(b"garbage")
     with pytest.raises(CheckpointError, match="cannot load"):
         ProgramWriter(garbage)
+
+
+def test_the_grammar_allows_a_verb_then_its_classes_then_a_line_end():
+    import torch
+
+    from pipeline.planners.program_writer import ProgramGrammar
+
+    tok = build_tokenizer(["walk grab putin plate microwave cup ; fly"])
+    v = tok.get_vocab()
+    grammar = ProgramGrammar(tok, ["plate", "microwave", "unicorn"], n_prompt=0, frequency_penalty=0.5)
+
+    def allowed(*words):
+        return {w for w, i in v.items() if grammar.allowed([v[x] for x in words])[i]}
+
+    assert allowed() == allowed("walk", "plate", ";") == {"walk", "grab", "putin"}
+    assert allowed("walk") == allowed("putin", "plate") == {"plate", "microwave"}
+    assert allowed("walk", "plate") == allowed("putin", "plate", "microwave") == {";", "[EOS]"}
+    scores = grammar(
+        torch.tensor([[v["walk"], v["plate"], v[";"], v["walk"], v["plate"], v[";"]]]), torch.zeros(1, len(tok))
+    )
+    assert scores[0, v["walk"]] == -1.0 and scores[0, v["grab"]] == 0.0 and scores[0, v["fly"]] == -float("inf")
