@@ -64,13 +64,14 @@ planner:
       validation_episodes: 40
       rollout_beams: 1
   program_writer:  # ProgPrompt's and Tree-Planner's whole programs under the local backend
+    warm_start: true  # on from models/planner (its size kept, so n_layer, n_head, n_embd apply from scratch only)
     n_layer: 3
     n_head: 4
     n_embd: 96
     max_length: 512
     max_new_tokens: 160
     frequency_penalty: 0.15
-    epochs: 30.0
+    epochs: 6.0
     batch_size: 16
     batches_by_length: false
     learning_rate: 0.002

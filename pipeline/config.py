@@ -120,6 +120,7 @@ class ProgramWriterParams(SmallLMParams):
     """The `local` backend's program writer for ProgPrompt and Tree-Planner (pipeline.planners.program_writer),
     trained from scratch on the train split's expert plans."""
 
+    warm_start: bool  # on from the step policy (models/planner), its size kept; false: from scratch at this size
     max_new_tokens: int = Field(ge=8)  # the longest program it may write, in tokens
     frequency_penalty: float = Field(ge=0)  # ProgPrompt's decoding (run_eval.py:193-197): 0.15
 

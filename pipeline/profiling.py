@@ -28,7 +28,8 @@ TINY_PARAMS: dict = {
             "epochs": 30.0,  # ~300 steps: after 1 epoch the first proposal is `done`, every episode ends at step 0
             "max_train_examples": 200,
             "dagger": {"validation_episodes": 2},
-        }
+        },
+        "program_writer": {"epochs": 2.0},
     },
     "synthesis": {"max_train_states": 40, "max_eval_states": 8},
     "critics": {

@@ -74,9 +74,7 @@ def summary() -> str:
         r = json.loads(f.read_text())
         v = r["validation"]
         if r["kind"] == "feasibility":
-            worst = min(
-                (g["accuracy"], name) for name, g in v["accuracy_by_perturbation"].items() if g["n"] >= 10
-            )
+            worst = min((g["accuracy"], name) for name, g in v["accuracy_by_perturbation"].items() if g["n"] >= 10)
             quality = f"acc {v['accuracy']:.3f}, worst kind (n>=10) {worst[1]} {worst[0]:.2f}"
         else:
             quality = (

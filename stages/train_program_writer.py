@@ -8,6 +8,10 @@ if __name__ == "__main__":
     run_stage(
         "train_program_writer",
         lambda p: train_program_writer_flow(
-            p.planner.program_writer, "data/episodes", "models/program_writer", "reports/program_writer_train.json"
+            p.planner.program_writer,
+            "data/episodes",
+            "models/planner",
+            "models/program_writer",
+            "reports/program_writer_train.json",
         ),
     )

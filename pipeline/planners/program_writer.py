@@ -78,10 +78,12 @@ def apartment_objects(state) -> list[str]:
     return sorted({n.class_name for n in state.get_nodes() if n.class_name != "character"})
 
 
-def writer_prompt(goal_text: str, observation: Observation, goal_classes: set[str], objects: list[str]) -> str:
-    """The first observation (the goal first, as the step policy reads it), the objects, and the task again last,
-    where ProgPrompt's prompt ends with the task's `def` line."""
-    text = render_state(goal_text, observation, [], goal_classes) + " | objects: " + " ".join(objects)
+def writer_prompt(
+    goal_text: str, observation: Observation, goal_classes: set[str], objects: list[str], history=()
+) -> str:
+    """The observation (the goal first, as the step policy reads it), the objects, and the task again last,
+    where ProgPrompt's prompt ends with the task's `def` line; `history`: what was done before it."""
+    text = render_state(goal_text, observation, list(history), goal_classes) + " | objects: " + " ".join(objects)
     return anonymize_ids(text + " | task: " + goal_text)[0] + SEP
 
 
@@ -128,6 +130,26 @@ def expert_program(episode, obs: Observation) -> list[str]:
     rooms = {i for _, i in obs.rooms}
     actions = [parse_action(line) for line in episode.expert_plan]
     return [program_line(a).text() for a in actions if not (a.verb == "WALK" and a.ids[0] in rooms)]
+
+
+def program_examples(episode) -> list[TrainExample]:
+    """One example per state of the expert's plan: from there, the rest of its program (the first is
+    `program_example`'s)."""
+    from pipeline.tasks.replay import expert_steps
+
+    env, obs0 = episode.make_env()
+    objects = apartment_objects(env.state)
+    rooms = {i for _, i in obs0.rooms}
+    lines = [
+        (program_line(a).text(), not (a.verb == "WALK" and a.ids[0] in rooms))
+        for a in (parse_action(line) for line in episode.expert_plan)
+    ]
+    out = []
+    for step in expert_steps(episode, include_final=False):
+        rest = LINE_SEP.join(text for text, kept in lines[step.t :] if kept)
+        prompt = writer_prompt(episode.goal_text, step.observation, episode.goal_classes(), objects, step.history)
+        out.append(TrainExample(prompt, rest))
+    return [e for e in out if e.target]
 
 
 def program_example(episode) -> TrainExample:
