@@ -94,7 +94,8 @@ def run_key(spec: EvalSpec) -> str:
     h = hashlib.sha256(code_digest())
     public = {**asdict(spec), "evaluation": {k: v for k, v in spec.evaluation.items() if k not in _NOT_OUTCOME}}
     h.update(json.dumps(public, sort_keys=True, default=str).encode())
-    for d in [spec.planner_dir, *(spec.critic_dirs[k] for k in sorted(spec.critic_dirs))]:
+    writer = [spec.program_writer_dir] if spec.program_writer_dir else []
+    for d in [spec.planner_dir, *writer, *(spec.critic_dirs[k] for k in sorted(spec.critic_dirs))]:
         root = Path(d)
         for f in sorted(root.rglob("*")) if root.is_dir() else []:
             if f.is_file():

@@ -164,6 +164,18 @@ def test_run_key_follows_checkpoint_bytes_not_episode_counts(tmp_path):
     assert runner.run_key(spec) != key
 
 
+def test_run_key_follows_the_program_writers_bytes(tmp_path):
+    import dataclasses
+
+    d = tmp_path / "writer"
+    d.mkdir()
+    (d / "model.safetensors").write_bytes(b"one")
+    spec = dataclasses.replace(SPEC, program_writer_dir=str(d))
+    key = runner.run_key(spec)
+    (d / "model.safetensors").write_bytes(b"two")
+    assert runner.run_key(spec) != key
+
+
 def test_run_key_follows_the_code(tmp_path, monkeypatch):
     """Records written by other code are not resumed: DVC reruns a stage when its code changed."""
     code = tmp_path / "pipeline"
