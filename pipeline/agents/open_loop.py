@@ -132,8 +132,8 @@ class ProgPromptAgent(AgentBase):
             self._grounded[self._pc] = self._executor.ground(parsed, {i for _, i in turn.observation.holding})
         return self._grounded[self._pc]
 
-    def _class_assertion(self, turn: Turn) -> tuple[str, list[ProgramLine]] | None:
-        """Writer mode: a put, drink of a class not in hand: assert it in hand, recover by walk x; grab x."""
+    def _class_assertion(self) -> tuple[str, list[ProgramLine]]:
+        """Writer mode: a put or drink whose object class is not in hand asserts it; recovery: walk x; grab x."""
         line = parse_line(self._program[self._pc].text)
         x = line.classes[0]
         return f"{x} in hands", [ProgramLine("WALK", (x,)), ProgramLine("GRAB", (x,))]
@@ -211,7 +211,7 @@ class ProgPromptAgent(AgentBase):
             else:
                 action = self._line_action(turn)
             if action is None:  # writer mode: the put's object class is not in hand
-                name, recovery = self._class_assertion(turn)
+                name, recovery = self._class_assertion()
                 self._fired.add((self._pc, name))
                 why = f"line {self._pc}: assert({name}) failed; recovery: " + "; ".join(r.text() for r in recovery)
                 self._queue = [(r, why) for r in recovery]
