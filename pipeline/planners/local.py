@@ -418,33 +418,42 @@ def _rejected_actions(ctx: PlannerContext) -> set[str]:
     return out
 
 
+def read_checkpoint_meta(model_dir: Path, missing: str) -> dict:
+    """A trained GPT-2's meta, its text rendering checked against this code's; `missing`: what to say without one."""
+    meta_path = model_dir / META_FILE
+    if not meta_path.is_file():
+        raise CheckpointError(f"{meta_path}: {missing}")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"{meta_path}: corrupt ({e})") from None
+    check_rendering(meta.get("rendering"), str(model_dir))
+    return meta
+
+
+def load_checkpoint(model_dir: Path, what: str) -> tuple[PreTrainedTokenizerFast, GPT2LMHeadModel]:
+    """Tokenizer and model (in inference mode) of a trained GPT-2; a damaged file is a CheckpointError naming it."""
+    try:
+        tokenizer = PreTrainedTokenizerFast.from_pretrained(model_dir, local_files_only=True)
+        return tokenizer, GPT2LMHeadModel.from_pretrained(model_dir, local_files_only=True).eval()
+    except Exception as e:  # safetensors / json errors for damaged files
+        raise CheckpointError(f"{model_dir}: cannot load {what} ({type(e).__name__}: {e})") from None
+
+
 class LocalPlanner:
     name = "local"
 
     def __init__(self, model_dir: str | Path, num_beams: int = 4, max_new_tokens: int = 24, threads: int | None = None):
         model_dir = Path(model_dir)
-        meta_path = model_dir / META_FILE
-        if not meta_path.is_file():
-            raise CheckpointError(
-                f"{meta_path}: planner checkpoint metadata not found (train it: `dvc repro train_planner`)"
-            )
-        try:
-            meta = json.loads(meta_path.read_text())
-        except json.JSONDecodeError as e:
-            raise CheckpointError(f"{meta_path}: corrupt ({e})") from None
-        check_rendering(meta.get("rendering"), str(model_dir))
+        meta = read_checkpoint_meta(
+            model_dir, "planner checkpoint metadata not found (train it: `dvc repro train_planner`)"
+        )
         if meta.get("ids") != ID_SCHEME:
             raise CheckpointError(
-                f"{meta_path}: trained on node ids {meta.get('ids', 'as in the scene')!r}, this code "
+                f"{model_dir / META_FILE}: trained on node ids {meta.get('ids', 'as in the scene')!r}, this code "
                 f"writes {ID_SCHEME!r} (retrain it: `dvc repro train_planner`)"
             )
-        try:
-            self.tokenizer = PreTrainedTokenizerFast.from_pretrained(model_dir, local_files_only=True)
-            self.model = GPT2LMHeadModel.from_pretrained(model_dir, local_files_only=True).eval()
-        except Exception as e:  # safetensors / json errors for damaged files
-            raise CheckpointError(
-                f"{model_dir}: cannot load the planner checkpoint ({type(e).__name__}: {e})"
-            ) from None
+        self.tokenizer, self.model = load_checkpoint(model_dir, "the planner checkpoint")
         if threads:
             torch.set_num_threads(threads)
         self.meta = meta

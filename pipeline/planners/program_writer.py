@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from transformers import GPT2LMHeadModel, LogitsProcessor, LogitsProcessorList, PreTrainedTokenizerFast
+from transformers import LogitsProcessor, LogitsProcessorList
 
 from pipeline.env.actions import ARITY, PAPER_PRIMITIVES, Action
 from pipeline.env.observation import Observation
@@ -27,9 +27,11 @@ from pipeline.planners.local import (
     TrainExample,
     anonymize_ids,
     detokenize,
+    load_checkpoint,
+    read_checkpoint_meta,
     train_local_planner,
 )
-from pipeline.text import check_rendering, render_state
+from pipeline.text import render_state
 
 LINE_SEP = " ; "
 KIND = "program_writer"  # in the checkpoint's meta, so that a step policy's checkpoint is refused here
@@ -124,11 +126,12 @@ class ProgramGrammar(LogitsProcessor):
         return scores
 
 
-def expert_program(episode, obs: Observation) -> list[str]:
-    """The expert's plan by class, without its walks into rooms: the expert walks into the room where it knows an
-    object lies, which the writer cannot know, and a walk to an object by class reaches it from any room."""
+def expert_program(episode, obs: Observation, start: int = 0) -> list[str]:
+    """The expert's plan from its step `start` on, by class and without its walks into rooms (`obs`: any
+    observation of the apartment, for its rooms): the expert walks into the room where it knows an object lies,
+    which the writer cannot know, and a walk to an object by class reaches it from any room."""
     rooms = {i for _, i in obs.rooms}
-    actions = [parse_action(line) for line in episode.expert_plan]
+    actions = [parse_action(line) for line in episode.expert_plan[start:]]
     return [program_line(a).text() for a in actions if not (a.verb == "WALK" and a.ids[0] in rooms)]
 
 
@@ -139,14 +142,9 @@ def program_examples(episode) -> list[TrainExample]:
 
     env, obs0 = episode.make_env()
     objects = apartment_objects(env.state)
-    rooms = {i for _, i in obs0.rooms}
-    lines = [
-        (program_line(a).text(), not (a.verb == "WALK" and a.ids[0] in rooms))
-        for a in (parse_action(line) for line in episode.expert_plan)
-    ]
     out = []
     for step in expert_steps(episode, include_final=False):
-        rest = LINE_SEP.join(text for text, kept in lines[step.t :] if kept)
+        rest = LINE_SEP.join(expert_program(episode, obs0, step.t))
         prompt = writer_prompt(episode.goal_text, step.observation, episode.goal_classes(), objects, step.history)
         out.append(TrainExample(prompt, rest))
     return [e for e in out if e.target]
@@ -179,22 +177,11 @@ class ProgramWriter:
 
     def __init__(self, model_dir: str | Path):
         model_dir = Path(model_dir)
-        meta_path = model_dir / META_FILE
-        if not meta_path.is_file():
-            raise CheckpointError(f"{meta_path}: program writer not found (train it: `dvc repro train_program_writer`)")
-        try:
-            meta = json.loads(meta_path.read_text())
-        except json.JSONDecodeError as e:
-            raise CheckpointError(f"{meta_path}: corrupt ({e})") from None
+        meta = read_checkpoint_meta(model_dir, "no program writer here (train it: `dvc repro train_program_writer`)")
         if meta.get("kind") != KIND:
             kind = meta.get("kind", "step policy")
             raise CheckpointError(f"{model_dir}: a {kind!r} checkpoint, not a program writer")
-        check_rendering(meta.get("rendering"), str(model_dir))
-        try:
-            self.tokenizer = PreTrainedTokenizerFast.from_pretrained(model_dir, local_files_only=True)
-            self.model = GPT2LMHeadModel.from_pretrained(model_dir, local_files_only=True).eval()
-        except Exception as e:  # safetensors / json errors for damaged files
-            raise CheckpointError(f"{model_dir}: cannot load the program writer ({type(e).__name__}: {e})") from None
+        self.tokenizer, self.model = load_checkpoint(model_dir, "the program writer")
         self.meta = meta
         self.max_new_tokens = int(meta["max_new_tokens"])
         self.frequency_penalty = float(meta["frequency_penalty"])

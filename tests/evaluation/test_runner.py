@@ -3,6 +3,8 @@
 import json
 import os
 
+import pytest
+
 from prefect import task
 
 from pipeline.agents.base import TIME_FIELDS
@@ -148,31 +150,20 @@ def test_records_of_another_run_are_redone_not_resumed(tmp_path, episodes, fake_
     assert [r["episode_hash"] for r in redo] == [runner.episode_hash(r) for r in changed["test"]]
 
 
-def test_run_key_follows_checkpoint_bytes_not_episode_counts(tmp_path):
+@pytest.mark.parametrize("field", ["planner_dir", "program_writer_dir"])
+def test_run_key_follows_checkpoint_bytes_not_episode_counts(tmp_path, field):
     import dataclasses
 
-    d = tmp_path / "planner"
+    d = tmp_path / "model"
     d.mkdir()
     (d / "model.safetensors").write_bytes(b"one")
-    spec = dataclasses.replace(SPEC, planner_dir=str(d))
+    spec = dataclasses.replace(SPEC, **{field: str(d)})
     key = runner.run_key(spec)
     assert (
         runner.run_key(dataclasses.replace(spec, evaluation={**spec.evaluation, "episodes_per_split": 5, "workers": 4}))
         == key
     )
     (d / "model.safetensors").write_bytes(b"two")  # a retrained model at the same path
-    assert runner.run_key(spec) != key
-
-
-def test_run_key_follows_the_program_writers_bytes(tmp_path):
-    import dataclasses
-
-    d = tmp_path / "writer"
-    d.mkdir()
-    (d / "model.safetensors").write_bytes(b"one")
-    spec = dataclasses.replace(SPEC, program_writer_dir=str(d))
-    key = runner.run_key(spec)
-    (d / "model.safetensors").write_bytes(b"two")
     assert runner.run_key(spec) != key
 
 
