@@ -69,11 +69,11 @@ stages:
       - &planner_beam pipeline/planners/beam.py
       - &reproducibility pipeline/reproducibility.py
       - pipeline/planners/flow.py
-      - pipeline/planners/dagger.py
-      - pipeline/agents/base.py
-      - pipeline/agents/lid.py
-      - pipeline/agents/rollout.py
-      - pipeline/records.py
+      - &dagger pipeline/planners/dagger.py
+      - &agent_base pipeline/agents/base.py
+      - &agent_lid pipeline/agents/lid.py
+      - &rollout pipeline/agents/rollout.py
+      - &records pipeline/records.py
       - data/episodes
     params:
       - planner.local
@@ -102,6 +102,11 @@ stages:
       - *planner_beam
       - *reproducibility
       - &critics pipeline/critics
+      - *dagger
+      - *agent_base
+      - *agent_lid
+      - *rollout
+      - *records
       - models/planner
       - data/episodes
     params:
@@ -128,6 +133,11 @@ stages:
       - *planner_beam
       - *reproducibility
       - *critics
+      - *dagger
+      - *agent_base
+      - *agent_lid
+      - *rollout
+      - *records
       - models/planner
       - data/test_episodes
     params:
@@ -154,6 +164,11 @@ stages:
       - *planner_beam
       - *reproducibility
       - *critics
+      - *dagger
+      - *agent_base
+      - *agent_lid
+      - *rollout
+      - *records
       - data/critic_data
     params:
       - critics.feasibility
@@ -244,6 +259,11 @@ stages:
       - *planner_beam
       - *reproducibility
       - *critics
+      - *dagger
+      - *agent_base
+      - *agent_lid
+      - *rollout
+      - *records
       - metrics
       - data/critic_data
       - data/critic_test_data
@@ -273,7 +293,7 @@ stages:
       - *reproducibility
       - pipeline/agents
       - &evaluation pipeline/evaluation
-      - &records pipeline/records.py
+      - *records
       - &critic_base pipeline/critics/base.py
       - &metric_modules pipeline/critics/metric_modules.py
       - &critic_model pipeline/critics/model.py

@@ -71,6 +71,8 @@ synthesis:
   beam_candidates: 3
   max_train_states: 2400
   max_eval_states: 300
+  visited_episodes: 0  # ours: rows at the states the planner visits as LID on this many train episodes
+  visited_max_steps: 25
 critics:
   preset: cpu
   table1_backbone: roberta-base

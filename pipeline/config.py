@@ -124,6 +124,15 @@ class SynthesisParams(Section):
     beam_candidates: int = Field(ge=0)
     max_train_states: int = Field(ge=1)
     max_eval_states: int = Field(ge=1)  # per held-out split
+    # ours: train episodes the planner plays as LID, whose visited states add critic rows (critics.visited); 0: none
+    visited_episodes: int = Field(ge=0)
+    visited_max_steps: int = Field(ge=1)  # each of those rollouts' step limit
+
+    @model_validator(mode="after")
+    def _visited_needs_the_planner(self):
+        if self.visited_episodes and not self.beam_candidates:
+            raise ValueError("synthesis.visited_episodes needs the planner: set beam_candidates above 0")
+        return self
 
 
 class CriticTrainParams(Section):

@@ -23,6 +23,8 @@ def synthesize_flow(
     report_path: str,
 ) -> dict:
     """Critic data of `splits` (each from its own seeded stream, so either side can be rebuilt alone)."""
+    import pandas as pd
+
     from pipeline.critics.synthesis import SentenceSimilarity, synthesize
     from pipeline.planners.local import LocalPlanner
     from pipeline.tasks.splits import load_split
@@ -45,6 +47,19 @@ def synthesize_flow(
             similarity=similarity,
         )
         frames[split], stats[split] = df, st.to_dict()
+        if split == "train" and params.visited_episodes:
+            from pipeline.critics.visited import visited_rows
+
+            visited = visited_rows(
+                episodes[: params.visited_episodes],
+                planner,
+                max_steps=params.visited_max_steps,
+                candidates=max(1, params.beam_candidates),
+                seed=params.seed,
+                similarity=similarity,
+            )
+            frames[split] = pd.concat([df, visited], ignore_index=True)
+            stats[split]["visited_rows_by_kind"] = {str(k): int(v) for k, v in visited["kind"].value_counts().items()}
     with atomic_path(out_dir) as tmp:  # all splits appear together or not at all
         tmp.mkdir()
         for split, df in frames.items():
