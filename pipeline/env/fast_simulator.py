@@ -5,8 +5,8 @@
   directions per step). Here each (from node, relation) is handled with set operations on the state's edge
   maps: an edge of the base graph is marked removed, any other is dropped from the added edges, exactly as
   `delete_edge` does one by one (its steps commute: each reads only the base graph).
-- `EnvironmentState.change_state` deep-copies the state's edge maps (dicts of sets of ids) and its script
-  objects; a dict of copied sets is the same copy without `copy.deepcopy`'s bookkeeping.
+- `EnvironmentState.change_state` deep-copies the state's edge maps (dicts of sets of ids), its changed nodes and
+  its script objects; copied sets and nodes are the same copy without `copy.deepcopy`'s bookkeeping.
 
 Only node enumerations that deleting edges cannot change take the fast path (any node, one node, the
 character); anything else runs the original code. `install()` is called on importing `pipeline.env`.
@@ -44,19 +44,56 @@ def delete_edges(self: vh.DeleteEdges, state: vh.EnvironmentState, **kwargs) -> 
     removed, added, base = state._removed_edges_from, state._new_edges_from, state._graph._edge_map
     to_ids = [n.id for n in self.to_node.enumerate(state)]
     to_set = set(to_ids)
+    reverse = _reverse_edge_map(state._graph) if self.delete_reverse else None
     for n1 in self.from_node.enumerate(state):
         for relation in self.relations:
             _delete(removed, added, base, n1.id, relation, to_ids, to_set)
             if self.delete_reverse:
-                for to_id in to_ids:
-                    _delete(removed, added, base, to_id, relation, [n1.id], {n1.id})
+                _delete_into(removed, added, base, reverse, n1.id, relation, to_set)
+
+
+def _reverse_edge_map(graph: vh.EnvironmentGraph) -> dict:
+    """(to id, relation) -> the from ids of the base graph's edges, built once per graph: states never change
+    their base graph (they record removed and added edges beside it)."""
+    reverse = graph.__dict__.get("_reverse_edge_map")
+    if reverse is None:
+        reverse = {}
+        for (from_id, relation), to_nodes in graph._edge_map.items():
+            for to_id in to_nodes:
+                reverse.setdefault((to_id, relation), set()).add(from_id)
+        graph._reverse_edge_map = reverse
+    return reverse
+
+
+def _delete_into(removed, added, base, reverse, target: int, relation, to_set) -> None:
+    """`delete_edge(n, relation, target)` for every id n in `to_set`: only the nodes with an edge into `target`
+    (the base graph's, from `reverse`; the added ones, scanned) are touched, instead of calling `_delete` for
+    every node of the apartment. Each touched set gains or loses only `target`, so the order of the nodes
+    does not matter."""
+    froms = reverse.get((target, relation))
+    if froms:
+        for from_id in froms & to_set:
+            removed.setdefault((from_id, relation), set()).add(target)
+    for (from_id, rel), ids in added.items():
+        if rel == relation and target in ids and from_id in to_set:
+            existing = base.get((from_id, relation))
+            if not (existing and target in existing):
+                ids.discard(target)
+
+
+def _copy_node(node):
+    """`copy.deepcopy(node)` for a changed node, without its bookkeeping: its sets (states, properties) rebuilt as
+    deepcopy rebuilds them; its other attributes (strings, ids, the bounding box, which nothing mutates) shared."""
+    new = object.__new__(type(node))
+    new.__dict__.update({k: set(list(v)) if isinstance(v, set) else v for k, v in vars(node).items()})
+    return new
 
 
 def change_state(self: vh.EnvironmentState, changers, node=None, obj=None, in_place=False):
     if in_place:
         return _ORIGINAL["change_state"](self, changers, node, obj, in_place)
     new_state = vh.EnvironmentState(self._graph, self._name_equivalence, self.instance_selection)
-    new_state._new_nodes = copy.deepcopy(self._new_nodes)
+    new_state._new_nodes = {i: _copy_node(n) for i, n in self._new_nodes.items()}
     # set(list(v)) is how deepcopy rebuilds a set: the same elements in the same iteration order
     new_state._removed_edges_from = {k: set(list(v)) for k, v in self._removed_edges_from.items()}
     new_state._new_edges_from = {k: set(list(v)) for k, v in self._new_edges_from.items()}

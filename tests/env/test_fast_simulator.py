@@ -72,3 +72,30 @@ def test_the_same_steps_and_states_as_the_simulator_s_own_code(episodes):
         assert rf == rs
         assert sf == ss
         assert gf == gs
+
+
+def walks_from_the_raw_graph(scene) -> list:
+    """Walks to every room and to a few objects from the apartment's own graph, whose base edges include
+    CLOSE edges into the character (an episode's patch has removed those already)."""
+    env, out = VirtualHomeEnv(), []
+    obs = env.reset(scene)
+    targets = list(obs.rooms) + [(n, i) for i, n in sorted(obs.known().items())[:6]]
+    for name, i in targets:
+        a = Action("WALK", ((name, i),))
+        result, state = env.simulate(a)
+        out.append((result, state_of(state)))
+        env.step(a)
+    return out
+
+
+def test_walks_delete_the_base_graph_s_edges_into_the_character_as_the_simulator_does(scenes_dir):
+    scene = scenes_dir / "TrimmedTestScene1_graph.json"
+    fast = walks_from_the_raw_graph(scene)
+    fast_simulator.uninstall()
+    try:
+        slow = walks_from_the_raw_graph(scene)
+    finally:
+        fast_simulator.install()
+    assert sum(r.executed for r, _ in slow) >= 4
+    assert any(removed for _, (removed, *_) in slow)
+    assert fast == slow
