@@ -64,6 +64,7 @@ stages:
       - *env
       - *tasks
       - &text pipeline/text.py
+      - &stop pipeline/stop.py
       - &planner_base pipeline/planners/base.py
       - &planner_local pipeline/planners/local.py
       - &planner_beam pipeline/planners/beam.py
@@ -97,6 +98,7 @@ stages:
       - *env
       - *tasks
       - *text
+      - *stop
       - *planner_base
       - *planner_local
       - *planner_beam
@@ -125,6 +127,7 @@ stages:
       - *env
       - *tasks
       - *text
+      - *stop
       - *planner_base
       - *planner_local
       - *planner_beam
@@ -156,6 +159,7 @@ stages:
       - *env
       - *tasks
       - *text
+      - *stop
       - *planner_base
       - *planner_local
       - *planner_beam
@@ -187,6 +191,7 @@ stages:
       - *env
       - *tasks
       - *text
+      - *stop
       - *planner_base
       - *planner_local
       - *planner_beam
@@ -282,6 +287,7 @@ stages:
       - *env
       - *tasks
       - *text
+      - *stop
       - *planner_base
       - *planner_local
       - *planner_beam
@@ -317,6 +323,7 @@ stages:
       - &episode pipeline/tasks/episode.py
       - &replay pipeline/tasks/replay.py
       - *text
+      - *stop
       - &planners pipeline/planners
       - *reproducibility
       - pipeline/agents
@@ -360,6 +367,9 @@ stages:
       - *episode
       - *replay
       - *text
+      - *stop
+      - &methods pipeline/methods.py
+      - pipeline/tasks/generator.py
       - *planners
       - *reproducibility
       - pipeline/agents
@@ -410,6 +420,7 @@ stages:
       - data/episodes
       - data/test_episodes
       - pipeline/tasks
+      - *methods
       - pipeline/env
     params:
       - planner.backend.type

@@ -1,9 +1,7 @@
 """Per-episode records on disk, the one format that evaluation writes and reports read.
 
 A records dir holds `<root>/<method>/<split>.jsonl`: one JSON object per finished episode (keys sorted),
-appended as episodes finish, so a line cut off by a kill is possible and is dropped on read. A method that
-was deliberately not run (e.g. it needs an LLM backend) may leave `<root>/<method>/not_run.txt` with the
-reason instead; the report prints that reason in place of numbers. Records win over the note.
+appended as episodes finish, so a line cut off by a kill is possible and is dropped on read.
 """
 
 from __future__ import annotations
@@ -13,7 +11,6 @@ import os
 from collections import Counter
 from pathlib import Path
 
-NOT_RUN = "not_run.txt"
 # proposal verdicts of candidates an agent never looked at: not among the step's `candidates_considered`
 NOT_CONSIDERED = frozenset({"unused", "over_budget", "random_walk"})
 
@@ -53,17 +50,6 @@ def write_records(path: str | Path, recs: list[dict]) -> None:
 def read_records_dir(root: str | Path) -> dict[tuple[str, str], list[dict]]:
     """(method, split) -> records, for every records file under `root`."""
     return {(p.parent.name, p.stem): read_records(p) for p in sorted(Path(root).glob("*/*.jsonl"))}
-
-
-def write_not_run(root: str | Path, method: str, reason: str) -> None:
-    d = Path(root) / method
-    d.mkdir(parents=True, exist_ok=True)
-    (d / NOT_RUN).write_text(reason.strip() + "\n")
-
-
-def read_not_run(root: str | Path) -> dict[str, str]:
-    """method -> why it was not run, for the methods under `root` that left a note."""
-    return {p.parent.name: p.read_text().strip() for p in sorted(Path(root).glob(f"*/{NOT_RUN}"))}
 
 
 def summarize(records: list[dict]) -> dict:

@@ -92,8 +92,9 @@ def summary() -> str:
         )
     text = (
         "# Critic training settings on validation (scripts/critic_sweep.py)\n\n"
-        "Each row: one training run on data/critic_data's train rows (or those named after the overrides), scored on its synthesized validation rows "
-        "by the online scorer (critics.scoring). rows/s counts training rows x epochs per second of training.\n\n"
+        "Each row: one training run on data/critic_data's train rows (or those named after the overrides), "
+        "scored on its synthesized validation rows by the online scorer (critics.scoring). "
+        "rows/s counts training rows x epochs per second of training.\n\n"
         "| label | critic | overrides | train rows | rows/s | minutes | validation |\n|---|---|---|---|---|---|---|\n"
         + "\n".join(rows)
         + "\n"

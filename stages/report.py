@@ -7,6 +7,7 @@ from pipeline.orchestration import run_stage  # first: it sets Prefect's environ
 
 from pipeline.records import read_records, records_path  # noqa: E402
 from pipeline.reports.flow import report_flow  # noqa: E402
+from pipeline.tasks.generator import TEST_SPLITS  # noqa: E402
 
 
 def provenance(p) -> str:
@@ -18,7 +19,7 @@ def provenance(p) -> str:
     else:
         planner = f"{planner}: {p.planner.backend.model}"
     counts = []
-    for s in ("in_distribution", "novel_scenes", "novel_tasks"):
+    for s in TEST_SPLITS:
         counts.append(f"{s} {len(read_records(records_path('data/records/main', 'ddcg', s)))}")
     ev = p.evaluation
     limit = f"step limit {ev.max_steps}" + (

@@ -7,7 +7,9 @@ shadow the `evaluate` package. Outs: data/records/main/ and data/records/ablatio
 from pipeline.orchestration import run_stage  # first: it sets Prefect's environment before Prefect is imported
 
 from pipeline.critics.base import CRITIC_DIRS, PROGRESS_CQ_DIR  # noqa: E402
-from pipeline.evaluation.flow import ABLATIONS, TEST_SPLITS, evaluate_flow  # noqa: E402
+from pipeline.evaluation.flow import evaluate_flow  # noqa: E402
+from pipeline.methods import ABLATIONS  # noqa: E402
+from pipeline.tasks.generator import TEST_SPLITS  # noqa: E402
 
 ALL_CRITICS = {**CRITIC_DIRS, "quality_progress": PROGRESS_CQ_DIR}  # ddcg_cq_progress's C_Q too
 RECORDS = {"main": "data/records/main", "ablations": "data/records/ablations"}

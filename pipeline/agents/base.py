@@ -30,24 +30,17 @@ from pipeline.env.observation import Observation
 from pipeline.env.parser import ActionParseError, parse_action
 from pipeline.planners.base import Candidate, Planner, PlannerContext, PlannerError
 from pipeline.records import NOT_CONSIDERED
-from pipeline.tasks.replay import DONE
+from pipeline.stop import DONE, is_stop_text
 from pipeline.text import render_critic_input, short_action
 
-# A candidate whose text is one of these (and that did not parse as an action) means "the task is
-# done": the planner's stop signal. Case, brackets and trailing punctuation are ignored.
-STOP_WORDS = frozenset(
-    {"done", "stop", "end", "finish", "finished", "task complete", "task completed", "<end>", "[end]", "eos"}
-)
 NOT_DONE = "not done: the task is not complete yet; give the next action"  # the feedback after a dropped stop
 MAX_TEXT = 300  # characters of planner text kept per proposal in the records
 TIME_FIELDS = ("wall_seconds", "planner_seconds", "critic_seconds")  # the only fields two same-seed runs may differ in
 
 
 def is_stop(c: Candidate) -> bool:
-    if c.action is not None or not isinstance(c.text, str):
-        return False
-    t = c.text.strip().lower().rstrip(".!;")
-    return t in STOP_WORDS or t.strip("[]<>() ") in STOP_WORDS
+    """A candidate that did not parse as an action and whose text is the stop signal (pipeline.stop)."""
+    return c.action is None and is_stop_text(c.text)
 
 
 def _finite(x: Any, default: float | None = None) -> float | None:

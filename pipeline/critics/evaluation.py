@@ -31,7 +31,7 @@ import pandas as pd
 from pipeline.critics.metric_modules import feasibility_metrics, load_metric, regression_metrics
 from pipeline.critics.model import check_frame
 from pipeline.critics.scorer import load_critic
-from pipeline.tasks.replay import DONE
+from pipeline.stop import DONE
 from pipeline.text import ACTION_SEP, NOW_SEP, observed_goal_holds
 
 # Target from issue 5: C_F accuracy >= 0.97 on Novel Scenes and Novel Tasks, C_Q Spearman >= 0.8.

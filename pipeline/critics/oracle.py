@@ -17,7 +17,7 @@ from pipeline.env.environment import VirtualHomeEnv
 from pipeline.env.parser import ActionParseError, parse_action
 from pipeline.tasks.episode import Episode
 from pipeline.tasks.expert import ExpertError, expert_next_action, expert_plan_from
-from pipeline.tasks.replay import DONE
+from pipeline.stop import DONE
 from pipeline.text import candidate_text
 
 EXPERT_SCORE = 10.0

@@ -15,18 +15,6 @@ from pipeline.evaluation.thresholds import critic_grids, validation_candidates
 from pipeline.io import read_parquet, write_json
 from pipeline.records import read_records, summarize
 
-TEST_SPLITS = ("in_distribution", "novel_scenes", "novel_tasks")
-# ddcg_cq_progress and the oracle rows (ours) run with DDCG's tuned tau, beta and C_F threshold
-ABLATIONS = (
-    "ddcg_no_cf",
-    "ddcg_no_cq",
-    "ddcg_no_sim",
-    "ddcg_cq_progress",
-    "ddcg_oracle",
-    "ddcg_oracle_cf",
-    "ddcg_oracle_cq",
-)
-
 
 def spread(rows: list, limit: int | None) -> list:
     """`limit` rows evenly spaced through `rows`, in order (all when `limit` is None or not smaller).

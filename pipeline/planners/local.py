@@ -30,10 +30,10 @@ from pipeline.env.parser import ActionParseError, extract_action, parse_action
 from pipeline.planners.base import Candidate, PlannerContext, PlannerUsage
 from pipeline.planners.beam import GrammarTable, grounded_beam_search
 from pipeline.reproducibility import reproducible_torch
+from pipeline.stop import DONE
 from pipeline.text import HISTORY_SHOWN, RENDERING_VERSION, check_rendering, render_state, render_visited, short_action
 
 SEP = " => "
-DONE_TEXT = "done"  # = pipeline.tasks.replay.DONE
 SPECIALS = ["[PAD]", "[UNK]", "[BOS]", "[EOS]"]
 META_FILE = "planner_meta.json"
 
@@ -123,7 +123,7 @@ def policy_prompt(ctx: PlannerContext, fmt: PromptFormat = PromptFormat()) -> tu
 
 def training_example(ctx: PlannerContext, target: Action | None, fmt: PromptFormat) -> TrainExample:
     """(prompt, next action) as the policy reads and writes it; target None is the stop word."""
-    text, _ = anonymize_ids(prompt_text(ctx, fmt) + (short_action(target) if target is not None else DONE_TEXT))
+    text, _ = anonymize_ids(prompt_text(ctx, fmt) + (short_action(target) if target is not None else DONE))
     prompt, _, target_text = text.rpartition(SEP)
     return TrainExample(prompt + SEP, target_text)
 
@@ -347,7 +347,7 @@ class GroundedActionLogitsProcessor(LogitsProcessor):
         # in the prompt an id may be closed by `)[` or `)]` (the pre-tokenizer keeps punctuation runs together)
         self.closers = {i for t, i in vocab.items() if t.startswith(")")}
         self.arity = {vocab[v.lower()]: n for v, n in ARITY.items() if v.lower() in vocab}
-        self.done = vocab.get(DONE_TEXT)
+        self.done = vocab.get(DONE)
         self.first = self.first_tokens(allow_stop)
         self.prompt_len = prompt_len
         # per prompt: name token -> id tokens (only ids the agent can see now, when `visible` is given:
@@ -523,9 +523,9 @@ class LocalPlanner:
         out, seen = [], set()
         for text, logprob in beams:
             text = restore_ids(text, real)
-            if text == DONE_TEXT:  # the policy says the task is finished
-                if DONE_TEXT not in seen:
-                    seen.add(DONE_TEXT)
+            if text == DONE:  # the policy says the task is finished
+                if DONE not in seen:
+                    seen.add(DONE)
                     out.append(Candidate(text, None, logprob, "stop"))
                 continue
             try:
@@ -575,7 +575,7 @@ class LocalPlanner:
                 action = ground(parse_action(text, k), k)
                 result.append(Candidate(short_action(action), action))
             except ActionParseError as e:
-                result.append(Candidate(text, None, 0.0, "stop" if text == DONE_TEXT else str(e)))
+                result.append(Candidate(text, None, 0.0, "stop" if text == DONE else str(e)))
         return result
 
     def propose_plan(self, ctx: PlannerContext, max_steps: int) -> list[Candidate]:

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pipeline.env.observation import Observation
 from pipeline.env.parser import ActionParseError, extract_action
 from pipeline.planners.base import Candidate, PlannerContext
+from pipeline.stop import DONE, is_stop_text
 
 TEMPLATES = ("general", "reasoner_planner", "replanning")
 RECENT_SHOWN = 8  # executed actions shown in a prompt
@@ -59,8 +60,6 @@ OUR_RULES = (
 )
 FORMAT_LINE = "# Just provide the single action command in the format like grab('plate(id:123)')."
 STOP_LINE = "# If the task goal is already complete, answer done()."  # ours: the stop, where it is offered
-STOP_TEXT = "done"  # a Candidate with this text and no action stops the episode (pipeline.agents.base.is_stop)
-_STOP_RE = re.compile(r"^(?:done|stop|finish(?:ed)?|task (?:is )?complete(?:d)?)\s*(?:\(\s*\))?$")
 
 # A fixed, hand-written example (prompt text, not data): ids are made up, above any apartment's
 # (at most 430) and the task objects added to it, so a model cannot copy a real one.
@@ -428,12 +427,6 @@ def _clip(text: str) -> str:
     return text if len(text) <= MAX_CANDIDATE_TEXT else text[: MAX_CANDIDATE_TEXT - 3] + "..."
 
 
-def is_stop_reply(text: str) -> bool:
-    """`done()`, `done`, "Done." (in quotes or a code fence too): the model says the task is complete."""
-    t = re.sub(r"```[a-z]*", "", text).strip().strip("`'\"*").strip().lower().rstrip(".!;").strip()
-    return bool(_STOP_RE.match(t))
-
-
 def candidates_from_replies(replies: Sequence[Reply], known: dict[int, str]) -> list[Candidate]:
     """Parse each reply; dedupe by action (unparsed ones by text), keeping the most probable; most probable first.
     A reply that says the task is done is the stop Candidate (text `done`, no action)."""
@@ -442,8 +435,8 @@ def candidates_from_replies(replies: Sequence[Reply], known: dict[int, str]) -> 
         if r.error is not None:
             cand = Candidate(_clip(r.text), None, r.logprob, r.error)
             dedupe_key: object = ("error", r.error)
-        elif is_stop_reply(r.text):
-            cand, dedupe_key = Candidate(STOP_TEXT, None, r.logprob, "stop"), ("stop",)
+        elif is_stop_text(r.text):
+            cand, dedupe_key = Candidate(DONE, None, r.logprob, "stop"), ("stop",)
         else:
             try:
                 action = extract_action(r.text, known)
@@ -485,7 +478,7 @@ def plan_from_reply(reply: Reply, known: dict[int, str], max_steps: int) -> list
                 break  # the model went on to write another function
             continue
         line = re.sub(r"\s+#.*$", "", line).strip()
-        if is_stop_reply(line):
+        if is_stop_text(line):
             break
         try:
             action = extract_action(line, known)

@@ -12,8 +12,9 @@ import pandas as pd
 from scipy.stats import fisher_exact
 
 from pipeline.reports.stats import holm, wilson
+from pipeline.tasks.generator import TEST_SPLITS
 
-SPLITS = ("in_distribution", "novel_scenes", "novel_tasks", "pooled")
+SPLITS = (*TEST_SPLITS, "pooled")
 
 
 @dataclass

@@ -9,13 +9,14 @@ import pandas as pd
 from prefect import flow
 
 from pipeline.io import write_json
-from pipeline.records import read_not_run, read_records_dir
+from pipeline.records import read_records_dir
 from pipeline.reports.expert_agreement import DEFINITIONS as AGREEMENT_DEFINITIONS
 from pipeline.reports.critic_use import rejection_shares
 from pipeline.reports.expert_agreement import expert_agreements
 from pipeline.reports.planner import DEFINITIONS, planner_metrics
 from pipeline.reports.plots import plot_sr_by_method, plot_sr_vs_tau
 from pipeline.reports.tables import failures_table, pooled_records, sr_counts, summarize, summary_frame, write_tables
+from pipeline.tasks.generator import TEST_SPLITS
 from pipeline.tasks.splits import load_splits
 
 
@@ -41,15 +42,14 @@ def report_flow(
     episodes_dirs: list[str] | None = None,
     workers: int = 1,
 ) -> dict:
-    """reasons: method -> why it has no records; the records dirs' not_run notes fill in the rest.
+    """reasons: method -> why it has no records (printed in its cells; other methods without records: "not run").
     episodes_dirs: where the split files are; with them, planner_metrics.json also says how often the planner
     proposed the expert's next action on the states that `lid` and `ddcg` visited, replayed over `workers`
     processes."""
     out = Path(out_dir)
     (out / "plots").mkdir(parents=True, exist_ok=True)
     jobs = collect(records_dirs)
-    notes = {m: r for d in records_dirs for m, r in read_not_run(d).items()}
-    tests = write_tables(jobs, provenance, out, {**notes, **(reasons or {})})
+    tests = write_tables(jobs, provenance, out, reasons or {})
     summary = summary_frame(jobs)
     failures = failures_table(jobs)
     failures.to_csv(out / "failures_by_error_type.csv")
@@ -97,7 +97,7 @@ def report_flow(
     # the planner alone (lid) per split, from its records only; `definitions` says what each key measures
     planner = {
         s: {k: _r(v) for k, v in planner_metrics(jobs[("lid", s)]).items()}
-        for s in ("validation", "in_distribution", "novel_scenes", "novel_tasks")
+        for s in ("validation", *TEST_SPLITS)
         if jobs.get(("lid", s))
     }
     definitions = dict(DEFINITIONS)

@@ -1,6 +1,7 @@
 """The paper's published numbers (Tables 2 and 3), printed beside ours for comparison only."""
 
-SPLITS = ("in_distribution", "novel_scenes", "novel_tasks")
+from pipeline.tasks.generator import TEST_SPLITS as SPLITS  # noqa: F401  (the tables' split order)
+
 SPLIT_NAMES = {"in_distribution": "In-Distribution", "novel_scenes": "Novel Scenes", "novel_tasks": "Novel Tasks"}
 
 # method -> split -> (Exec, SR); None where the paper prints "-"

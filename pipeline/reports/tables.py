@@ -7,21 +7,11 @@ from pathlib import Path
 
 import pandas as pd
 
+from pipeline.methods import TABLE2_METHODS, TABLE3_METHODS
 from pipeline.records import summarize
 from pipeline.reports.paper import NAMES, PAPER_DISCREPANCY, PAPER_NAMES, SPLIT_NAMES, SPLITS, TABLE2, TABLE3
 from pipeline.reports.stats import ALPHA, Paired, adjust, by_episode, paired, wilson
 
-TABLE2_ROWS = ["mldt", "lid", "lid_checked", "progprompt", "tree_planner", "inner_monologue", "dgap", "ddcg"]
-TABLE3_ROWS = [
-    "ddcg",
-    "ddcg_no_cf",
-    "ddcg_no_cq",
-    "ddcg_no_sim",
-    "ddcg_cq_progress",
-    "ddcg_oracle",
-    "ddcg_oracle_cf",
-    "ddcg_oracle_cq",
-]
 REF = "ddcg"  # every other row of a table is tested against it
 POOLED = "pooled"
 
@@ -272,8 +262,8 @@ def write_tables(
     summary = summary_frame(records_by_job)
     tests = {}
     for name, methods, paper, title in [
-        ("table2", TABLE2_ROWS, TABLE2, "Table 2: main results"),
-        ("table3", TABLE3_ROWS, TABLE3, "Table 3: ablations"),
+        ("table2", list(TABLE2_METHODS), TABLE2, "Table 2: main results"),
+        ("table3", list(TABLE3_METHODS), TABLE3, "Table 3: ablations"),
     ]:
         tests[name] = compare(records_by_job, methods)
         md, df = _table(records_by_job, summary, tests[name], methods, paper, provenance, title, reasons or {})

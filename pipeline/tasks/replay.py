@@ -12,8 +12,6 @@ from pipeline.env.parser import parse_action
 from pipeline.tasks.episode import Episode
 from pipeline.text import short_action
 
-DONE = "done"  # the planner's target once the goal holds
-
 
 @dataclass
 class ExpertStep:

@@ -13,7 +13,7 @@ from pipeline.critics.oracle import (
     steps_to_goal,
 )
 from pipeline.env.parser import parse_action
-from pipeline.tasks.replay import DONE
+from pipeline.stop import DONE
 from pipeline.text import render_critic_input, short_action
 from tests.fixtures import kitchen_episode
 

@@ -8,7 +8,7 @@ Inner Monologue solves e0-e4 and e6, s0-s2, t0-t2:
   b:c = 1:1, 0:0, 0:2, pooled 1:3 -> p 1.0, 1.0, 0.5, 2 * 5/16 = 0.625.
 Table 2's Holm family is these 8; sorted 0.001953 x 8 = 0.015625, 0.03125 x 7 = 0.21875, the rest reach 1.
 So only LID pooled is significant; LID In-Distribution (raw 0.03125) is not, after Holm.
-ProgPrompt left a not_run note; MLDT, Tree-Planner and DGAP have no records at all.
+ProgPrompt has a reason for having no records; MLDT, Tree-Planner and DGAP have no records at all.
 Table 3: w/o C_F solves exactly what DDCG solves (4 comparisons, b = c = 0, p = 1); w/o C_Q ran In-Distribution
 only and solves nothing there (b:c = 6:0 on it and pooled, p 0.03125 each). Family of 6: Holm 0.03125 x 6 = 0.1875
 for both, so nothing is significant although both raw p are below 0.05.
@@ -19,7 +19,7 @@ import json
 import pandas as pd
 import pytest
 
-from pipeline.records import records_path, write_not_run, write_records
+from pipeline.records import records_path, write_records
 from pipeline.reports.flow import report_flow
 
 SPLIT_IDS = {"in_distribution": "e", "novel_scenes": "s", "novel_tasks": "t"}
@@ -72,10 +72,16 @@ def reported(tmp_path_factory):
         put(main, "inner_monologue", s, split_records(s, solved(IM[s])))
         put(abl, "ddcg_no_cf", s, split_records(s, solved(DDCG[s])))
     put(abl, "ddcg_no_cq", "in_distribution", split_records("in_distribution", set()))
-    write_not_run(main, "progprompt", "needs an LLM backend: open-loop programs end early")
     (root / "tuning.json").write_text(json.dumps({"tau": 7.0, "curve": []}))
     pd.DataFrame({"tau": [5, 7], "beta": [1, 1], "sr": [10, 20]}).to_csv(root / "curve.csv", index=False)
-    report_flow.fn([str(main), str(abl)], "Ours: test.", str(root / "tuning.json"), str(root / "curve.csv"), str(out))
+    report_flow.fn(
+        [str(main), str(abl)],
+        "Ours: test.",
+        str(root / "tuning.json"),
+        str(root / "curve.csv"),
+        str(out),
+        reasons={"progprompt": "needs an LLM backend: open-loop programs end early"},
+    )
     return out
 
 
