@@ -74,6 +74,7 @@ stages:
       - &agent_base pipeline/agents/base.py
       - &agent_lid pipeline/agents/lid.py
       - &rollout pipeline/agents/rollout.py
+      - &visits pipeline/agents/visits.py
       - &records pipeline/records.py
       - data/episodes
     params:
@@ -137,6 +138,7 @@ stages:
       - *agent_base
       - *agent_lid
       - *rollout
+      - *visits
       - *records
       - models/planner
       - data/episodes
@@ -169,6 +171,7 @@ stages:
       - *agent_base
       - *agent_lid
       - *rollout
+      - *visits
       - *records
       - models/planner
       - data/test_episodes
@@ -201,6 +204,7 @@ stages:
       - *agent_base
       - *agent_lid
       - *rollout
+      - *visits
       - *records
       - data/critic_data
     params:
@@ -297,6 +301,7 @@ stages:
       - *agent_base
       - *agent_lid
       - *rollout
+      - *visits
       - *records
       - metrics
       - data/critic_data

@@ -8,7 +8,7 @@ beam candidates that DDCG's critics choose from (`in_top4`, `in_top8`: `--widths
 With `--baseline DIR` a second checkpoint is measured in the same run (before/after). With
 `--own-state-episodes N`, per split, on the states of the planner's own LID rollouts: the expert's next action as
 its top proposal and among its top 4, and its top-1 proposals that are infeasible or poor
-(`pipeline.planners.dagger.own_state_metrics`).
+(`pipeline.agents.visits.own_state_metrics`).
 
 Usage: python scripts/bench_planner.py [--model models/planner] [--baseline DIR] [--own-state-episodes 30]"""
 
@@ -28,7 +28,7 @@ import torch  # noqa: E402
 from pipeline.evaluation.flow import spread  # noqa: E402
 from pipeline.planners.base import PlannerContext  # noqa: E402
 from pipeline.config import load_params  # noqa: E402
-from pipeline.planners.dagger import own_state_metrics  # noqa: E402
+from pipeline.agents.visits import own_state_metrics  # noqa: E402
 from pipeline.planners.local import LocalPlanner, policy_prompt  # noqa: E402
 from pipeline.tasks.replay import expert_steps  # noqa: E402
 from pipeline.tasks.splits import TEST_SPLITS, load_split  # noqa: E402

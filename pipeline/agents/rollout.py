@@ -44,7 +44,7 @@ def seed_everything(seed: int) -> np.random.Generator:
     return np.random.default_rng(seed)
 
 
-def _executed_as(action: Action | str) -> str | None:
+def executed_as(action: Action | str) -> str | None:
     """History item for an executed action (raw text that the simulator's parser accepted, too)."""
     if isinstance(action, Action):
         return short_action(action)
@@ -113,7 +113,7 @@ def rollout(episode, agent: Agent, max_steps: int, seed: int, *, env: VirtualHom
                 if result.executed:
                     rec.n_executed += 1
                     srec.outcome = "executed"
-                    item = _executed_as(decision.action)
+                    item = executed_as(decision.action)
                     if item is not None:
                         history.append(item)
                 else:

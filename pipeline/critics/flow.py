@@ -48,6 +48,7 @@ def synthesize_flow(
         )
         frames[split], stats[split] = df, st.to_dict()
         if split == "train" and params.visited_episodes:
+            from pipeline.agents.visits import visited_states
             from pipeline.critics.visited import visited_rows
 
             visited = visited_rows(
@@ -57,6 +58,7 @@ def synthesize_flow(
                 candidates=max(1, params.beam_candidates),
                 seed=params.seed,
                 similarity=similarity,
+                visit=visited_states,
             )
             frames[split] = pd.concat([df, visited], ignore_index=True)
             stats[split]["visited_rows_by_kind"] = {str(k): int(v) for k, v in visited["kind"].value_counts().items()}

@@ -1,10 +1,10 @@
 """Critic rows from the states the planner visits (issue 32, ours: DAgger for the critics).
 
 The synthesized rows sit at the expert's own states, but online the critics judge the states the planner
-reaches, often off the expert's path. Here the trained planner plays LID (`pipeline.planners.dagger.
-visited_states`) on train episodes; at each state it decided in, the candidates it proposes there (the stop
-not offered) are labelled as the synthesis labels its rows, against the expert's next action *from that
-state* (`expert_next_action`, which plans from the state `env` is in):
+reaches, often off the expert's path. Here the trained planner plays LID (`pipeline.agents.visits.
+visited_states`, given by the flow) on train episodes; at each state it decided in, the candidates it
+proposes there (the stop not offered) are labelled as the synthesis labels its rows, against the expert's
+next action *from that state* (`expert_next_action`, which plans from the state `env` is in):
   - the expert's action: 10 (kind expert), added when the planner did not propose it;
   - a candidate the simulator executes: the paper's similarity label, 3-9 (suboptimal);
   - one it refuses: 1-2, and an unparsable one 0 (hard_negative).
@@ -33,6 +33,7 @@ def visited_rows(
     episodes: list[Episode],
     planner,
     *,
+    visit,
     max_steps: int,
     candidates: int,
     seed: int = 0,
@@ -40,8 +41,9 @@ def visited_rows(
     progress: bool = True,
 ) -> pd.DataFrame:
     """Rows (synthesis.COLUMNS) at every state the planner visits as LID on `episodes`, `candidates` of its
-    proposals per state. States where the goal holds or from which the expert finds no plan give none."""
-    from pipeline.planners.dagger import visited_states
+    proposals per state. States where the goal holds or from which the expert finds no plan give none.
+    `visit(episode, planner, max_steps, seed)`: the states, as pipeline.agents.visits.visited_states gives them
+    (an argument, so that this floor imports no agent)."""
 
     rng = random.Random(f"{seed}-visited")
     similarity = similarity or SentenceSimilarity()
@@ -51,7 +53,7 @@ def visited_rows(
     for ep in tqdm(episodes, desc="visited states", disable=not progress, mininterval=5):
         ep.make_env(env)
         classes = ep.goal_classes()
-        for visited in visited_states(ep, planner, max_steps, seed):
+        for visited in visit(ep, planner, max_steps, seed):
             env.restore(visited.state)
             if ep.goal.holds(env.state):
                 continue

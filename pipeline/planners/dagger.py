@@ -1,7 +1,8 @@
 """Training the local policy on its own states: DAgger (Ross, Gordon and Bagnell 2011).
 
 Round 0 trains on the expert's demonstrations. Each later round rolls the current policy out on train
-episodes (as the LID method runs it), labels every state it visited with the expert's next action from
+episodes (as the LID method runs it: `visit`, given by the flow, as is the validation score `score`, so that
+this floor imports no agent), labels every state it visited with the expert's next action from
 that state (`expert_next_action`), and trains on the union of all rounds' examples, on from the last
 round's model. Each round's policy is scored on validation episodes; the best round is kept.
 """
@@ -16,8 +17,6 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from pipeline.agents.lid import LIDAgent
-from pipeline.agents.rollout import _executed_as, rollout
 from pipeline.env.environment import VirtualHomeEnv
 from pipeline.planners.base import PlannerContext
 from pipeline.planners.local import LocalPlanner, PromptFormat, TrainExample, training_example
@@ -30,31 +29,6 @@ class VisitedState:
     episode: Episode
     state: object  # the simulator state (EnvironmentState), before the policy's action
     context: PlannerContext
-
-
-def visited_states(episode: Episode, planner, max_steps: int, seed: int) -> list[VisitedState]:
-    """Every state the LID agent with `planner` decides in on `episode`, rebuilt by replaying the actions its
-    record says were sent (the simulator is deterministic; a failed action leaves the state as it was)."""
-    record = rollout(episode, LIDAgent(planner), max_steps, seed)
-    env, obs = episode.make_env()
-    history: list[str] = []
-    out = []
-    for step in record.step_records:
-        ctx = PlannerContext(episode.goal, episode.goal_text, obs, list(history), [], episode.goal_classes())
-        out.append(VisitedState(episode, env.state, ctx))
-        if step.action is None:
-            continue
-        if env.step(step.action).executed:
-            item = _executed_as(step.action)
-            if item is not None:
-                history.append(item)
-            obs = env.observe()
-    if episode.goal.holds(env.state) != record.success:
-        raise RuntimeError(f"episode {episode.episode_id}: replaying the rollout did not reach the state it ended in")
-    if record.success:  # where the goal holds the expert's label is the stop word
-        ctx = PlannerContext(episode.goal, episode.goal_text, obs, list(history), [], episode.goal_classes())
-        out.append(VisitedState(episode, env.state, ctx))
-    return out
 
 
 @dataclass
@@ -88,12 +62,14 @@ def expert_labels(states: list[VisitedState], fmt: PromptFormat, stats: LabelSta
 
 
 def aggregate(
-    planner, episodes: list[Episode], fmt: PromptFormat, step_limit, seed: int, desc: str = "rollouts"
+    planner, episodes: list[Episode], fmt: PromptFormat, step_limit, seed: int, visit, desc: str = "rollouts"
 ) -> tuple[list[TrainExample], dict]:
-    """Roll `planner` out on `episodes`, label what it visited; returns the examples and the rollouts' stats."""
+    """Roll `planner` out on `episodes` (`visit(episode, planner, max_steps, seed)`: its VisitedStates, as
+    pipeline.agents.visits.visited_states gives them), label what it visited; returns the examples and the
+    rollouts' stats."""
     examples, successes, visited, labels = [], 0, 0, LabelStats()
     for k, ep in enumerate(tqdm(episodes, desc=desc, unit="episode")):
-        states = visited_states(ep, planner, step_limit(len(ep.expert_plan)), seed + k)
+        states = visit(ep, planner, step_limit(len(ep.expert_plan)), seed + k)
         successes += bool(states) and ep.goal.holds(states[-1].state)
         visited += len(states)
         examples.extend(expert_labels(states, fmt, labels))
@@ -105,17 +81,6 @@ def aggregate(
         "expert_failures": len(labels.expert_failures),
         "expert_failure_examples": labels.expert_failures[:3],
     }
-
-
-def policy_success(planner, episodes: list[Episode], step_limit, seed: int, desc: str = "validation") -> dict:
-    """The LID agent's SR and mean goal progress with `planner` on `episodes`."""
-    sr, progress = 0, 0.0
-    for k, ep in enumerate(tqdm(episodes, desc=desc, unit="episode")):
-        rec = rollout(ep, LIDAgent(planner), step_limit(len(ep.expert_plan)), seed + k)
-        sr += rec.success
-        progress += sum(rec.goal_progress) / max(1, sum(rec.goal_counts))
-    n = len(episodes)
-    return {"episodes": n, "successes": sr, "sr": round(100 * sr / n, 1), "goal_progress": round(100 * progress / n, 1)}
 
 
 def union(*parts: list[TrainExample]) -> list[TrainExample]:
@@ -138,10 +103,13 @@ def train_with_dagger(
     step_limit,
     num_candidates: int,
     out_dir: str | Path,
+    visit,
+    score,
     train_fn=None,
 ) -> dict:
     """Round 0 on `demos`, then `params.dagger.rounds` aggregation rounds; writes the best round's model to out_dir
-    and returns the meta with every round's validation score."""
+    and returns the meta with every round's validation score. `visit`: as for `aggregate`; `score(planner,
+    episodes, step_limit, seed, desc)`: a policy's validation result (pipeline.agents.visits.policy_success)."""
     from pipeline.planners.local import train_local_planner
 
     train_fn = train_fn or train_local_planner
@@ -156,7 +124,7 @@ def train_with_dagger(
         if r > 0:
             gatherer = LocalPlanner(prev, num_beams=d.rollout_beams)
             eps = rng.sample(train_episodes, min(d.episodes_per_round, len(train_episodes)))
-            new, added = aggregate(gatherer, eps, fmt, step_limit, params.seed + 1000 * r, f"round {r} rollouts")
+            new, added = aggregate(gatherer, eps, fmt, step_limit, params.seed + 1000 * r, visit, f"round {r} rollouts")
             before = len(data)
             data = union(data, new)
             added |= {"labelled": len(new), "new_examples": len(data) - before}
@@ -164,9 +132,7 @@ def train_with_dagger(
             data, val_examples, params, work / f"round{r}", init_from=prev, epochs=None if r == 0 else d.epochs
         )
         prev = work / f"round{r}"
-        val = policy_success(
-            LocalPlanner(prev, num_beams=num_candidates), val_episodes, step_limit, 0, f"round {r} validation"
-        )
+        val = score(LocalPlanner(prev, num_beams=num_candidates), val_episodes, step_limit, 0, f"round {r} validation")
         rounds.append(
             {
                 "round": r,
@@ -189,47 +155,3 @@ def train_with_dagger(
     }
     (out_dir / "planner_meta.json").write_text(json.dumps(meta, indent=2) + "\n")
     return {**meta, "dagger": {**meta["dagger"], "rounds": rounds}}
-
-
-def own_state_metrics(planner, episodes: list[Episode], step_limit, seed: int = 0) -> dict:
-    """On the states the LID agent visits with `planner`: how often the expert's next action is the top proposal
-    and among the top 4, and the share of top-1 proposals that are infeasible (the simulator refuses them) or
-    poor (feasible but not the expert's action, or a stop before the goal holds). Percentages, over the decision
-    states where the goal does not hold."""
-    env, current = VirtualHomeEnv(), None
-    n = top1 = top4 = infeasible = poor = 0
-    for k, ep in enumerate(tqdm(episodes, desc="own states", unit="episode")):
-        for v in visited_states(ep, planner, step_limit(len(ep.expert_plan)), seed + k):
-            if ep.goal.holds(v.state):
-                continue
-            if ep is not current:
-                current, _ = ep, ep.make_env(env)
-            env.restore(v.state)
-            try:
-                expert = expert_next_action(ep, env)
-            except Unsolvable:  # a dead end: no expert action to compare with
-                continue
-            target = training_example(v.context, expert, PromptFormat()).target  # anonymised ids, as the policy writes
-            cands = planner.propose(v.context, 4)
-            texts = [
-                training_example(v.context, c.action, PromptFormat()).target if c.action else c.text for c in cands
-            ]
-            n += 1
-            top1 += bool(texts) and texts[0] == target
-            top4 += target in texts
-            if cands and cands[0].action is not None:
-                env.restore(v.state)
-                ok = env.simulate(cands[0].action)[0].executed
-                infeasible += not ok
-                poor += ok and texts[0] != target
-            elif cands:  # a premature stop is poor, text that is no action infeasible
-                poor += cands[0].text == "done"
-                infeasible += cands[0].text != "done"
-    pct = lambda k: round(100 * k / n, 1) if n else None  # noqa: E731
-    return {
-        "states": n,
-        "expert_top1_pct": pct(top1),
-        "expert_in_top4_pct": pct(top4),
-        "top1_infeasible_pct": pct(infeasible),
-        "top1_poor_pct": pct(poor),
-    }

@@ -6,6 +6,7 @@ from pathlib import Path
 
 from prefect import flow
 
+from pipeline.agents.visits import policy_success, visited_states
 from pipeline.config import EvaluationParams, LocalPlannerParams
 from pipeline.io import atomic_path, write_json
 from pipeline.planners.dagger import train_with_dagger
@@ -30,6 +31,17 @@ def train_planner_flow(
     # the last validation episodes score each round; `tune` uses the first evaluation.validation_episodes
     scoring = val_eps[-params.dagger.validation_episodes :]
     with atomic_path(out_dir) as tmp:
-        meta = train_with_dagger(train, val, train_eps, scoring, params, evaluation.step_limit, num_candidates, tmp)
+        meta = train_with_dagger(
+            train,
+            val,
+            train_eps,
+            scoring,
+            params,
+            evaluation.step_limit,
+            num_candidates,
+            tmp,
+            visit=visited_states,
+            score=policy_success,
+        )
     write_json(meta, report_path)
     return meta

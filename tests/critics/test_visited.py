@@ -3,6 +3,7 @@ state (pipeline.critics.visited)."""
 
 import numpy as np
 
+from pipeline.agents.visits import visited_states
 from pipeline.critics.visited import VISITED, visited_rows
 from pipeline.env.parser import parse_action
 from pipeline.planners.base import Candidate
@@ -42,7 +43,9 @@ def flat_similarity(a, others):
 def test_visited_rows_are_labelled_from_the_state_they_were_judged_in():
     ep = kitchen_episode(1, "visited")
     planner = ScriptPlanner()
-    df = visited_rows([ep], planner, max_steps=4, candidates=4, similarity=flat_similarity, progress=False)
+    df = visited_rows(
+        [ep], planner, visit=visited_states, max_steps=4, candidates=4, similarity=flat_similarity, progress=False
+    )
     assert planner.allow_stop and not any(planner.allow_stop)
     assert (df.perturbation == VISITED).all() and not df.text.duplicated().any()
     # replay the script's executed prefix: each state's expert row is the expert's next action from there

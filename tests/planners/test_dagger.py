@@ -7,7 +7,8 @@ import pytest
 
 from pipeline.env.actions import Action
 from pipeline.planners.base import PlannerContext
-from pipeline.planners.dagger import aggregate, train_with_dagger, union, visited_states
+from pipeline.agents.visits import policy_success, visited_states
+from pipeline.planners.dagger import aggregate, train_with_dagger, union
 from pipeline.planners.local import LocalPlanner, PromptFormat, demonstrations, policy_prompt
 from pipeline.tasks.replay import expert_steps
 from tests.fixtures import kitchen_episode
@@ -29,7 +30,7 @@ def test_replayed_states_are_the_states_the_rollout_decided_in():
 def test_one_round_adds_labelled_states_the_expert_never_visits():
     fmt = PromptFormat()
     demos = demonstrations(EPISODES, fmt)
-    new, stats = aggregate(RandomPlanner(1), EPISODES, fmt, lambda n: 12, seed=0)
+    new, stats = aggregate(RandomPlanner(1), EPISODES, fmt, lambda n: 12, seed=0, visit=visited_states)
     assert stats["expert_failures"] == 0
     assert stats["visited_states"] == len(new) + stats["dead_ends"] and len(new) > 0
     unseen = {e.prompt for e in new} - {e.prompt for e in demos}
@@ -84,6 +85,8 @@ def dagger_run(tmp_path_factory):
             lambda n: 8,
             2,
             out,
+            visit=visited_states,
+            score=policy_success,
         )
     return out, meta
 

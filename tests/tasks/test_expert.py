@@ -132,7 +132,7 @@ def test_expert_finishes_the_task_from_states_a_bad_policy_reaches(built):
     """Objects in hand (one or two), in the wrong place, containers left open, walks abandoned: from each
     such state of a random policy's rollouts, the expert's plan executes step by step and reaches the goal."""
     from pipeline.env.environment import VirtualHomeEnv
-    from pipeline.planners.dagger import visited_states
+    from pipeline.agents.visits import visited_states
     from pipeline.tasks.expert import expert_plan_from
     from tests.planners.bad_policy import RandomPlanner
 
