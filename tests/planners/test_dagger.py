@@ -10,7 +10,7 @@ from pipeline.planners.base import PlannerContext
 from pipeline.planners.dagger import aggregate, train_with_dagger, union, visited_states
 from pipeline.planners.local import LocalPlanner, PromptFormat, demonstrations, policy_prompt
 from pipeline.tasks.replay import expert_steps
-from tests.fixtures import kitchen_episode
+from tests.fixtures import KITCHEN, MICROWAVE, kitchen_episode
 from tests.params_helpers import section
 from tests.planners.bad_policy import RandomPlanner
 from tests.training_helpers import one_training_thread
@@ -54,6 +54,42 @@ def test_labels_on_the_experts_own_path_are_its_next_actions():
         for s in expert_steps(ep)  # the state is read while the replay stands at it
     ]
     assert expert_labels(visited, PromptFormat()) == demonstrations([ep], PromptFormat())
+
+
+def test_labels_off_the_experts_path_are_planned_from_the_state_not_read_off_the_plan():
+    """On the expert's own path its next action and the plan's step at that index are the same action; off it they
+    differ, and the label must be the expert's next action from the state the policy left it in."""
+    from pipeline.env.parser import parse_action
+    from pipeline.planners.dagger import VisitedState, expert_labels
+    from pipeline.planners.local import training_example
+    from pipeline.tasks.expert import expert_plan
+    from pipeline.text import short_action
+
+    ep = kitchen_episode(2, "e")
+    ep.expert_plan = expert_plan(ep)
+    walk_in = f"[WALK] <dining_room> ({KITCHEN})"
+    walk_mw, open_mw, close_mw = (f"[{v}] <microwave> ({MICROWAVE})" for v in ("WALK", "OPEN", "CLOSE"))
+    grab = {p: f"[GRAB] <plate> ({p})" for p in (901, 902)}
+    putin = {p: f"[PUTIN] <plate> ({p}) <microwave> ({MICROWAVE})" for p in (901, 902)}
+    assert ep.expert_plan == [walk_in, walk_mw, open_mw, grab[901], grab[902], putin[901], putin[902]]
+    detours = [  # (what the policy did, the expert's next action from there by hand)
+        # closed the microwave again: open it again (the plan's step at this history length, plan[4], is grab 902)
+        ([walk_in, walk_mw, open_mw, close_mw], open_mw),
+        # took plate 902 first, the microwave still closed: open it (plan[3] is grab plate(901))
+        ([walk_in, "[WALK] <plate> (902)", grab[902]], open_mw),
+        # both plates in, 902 first: the goal holds, so the stop word (the plan has no plan[7])
+        ([walk_in, walk_mw, open_mw, grab[902], grab[901], putin[902], putin[901]], None),
+    ]
+    visited, expected = [], []
+    for actions, label in detours:
+        env, _ = ep.make_env()
+        for line in actions:
+            assert env.step(parse_action(line)).executed, line
+        history = [short_action(parse_action(line)) for line in actions]
+        ctx = PlannerContext(ep.goal, ep.goal_text, env.observe(), history, [], ep.goal_classes())
+        visited.append(VisitedState(ep, env.state, ctx))
+        expected.append(training_example(ctx, label and parse_action(label), PromptFormat()))
+    assert expert_labels(visited, PromptFormat()) == expected
 
 
 @pytest.fixture(scope="module")

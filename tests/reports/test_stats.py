@@ -38,22 +38,29 @@ def test_holm_step_down_against_hand_computed():
     assert holm([]) == []
 
 
+def _recs(*outcomes: tuple[str, bool]) -> list[dict]:
+    return [{"episode_id": e, "success": s} for e, s in outcomes]
+
+
 def test_pairs_by_episode_id_and_counts_each_side():
-    ref = by_episode([{"episode_id": e, "success": s} for e, s in [("a", True), ("b", True), ("c", False)]], "x")
+    ref = by_episode(_recs(("a", True), ("b", True), ("c", False), ("d", True)), "x")
     # the other method's records in another order, and one episode ("z") the reference did not run
-    other = by_episode(
-        [{"episode_id": e, "success": s} for e, s in [("c", True), ("z", True), ("a", False), ("b", True)]], "x"
-    )
+    other = by_episode(_recs(("c", True), ("z", True), ("a", False), ("d", False), ("b", True)), "x")
     t = paired(ref, other)
-    assert (t.pairs, t.ref_only, t.other_only) == (3, 1, 1)  # a: ref only; c: other only; b: both
-    assert t.p == pytest.approx(1.0)
+    # shared a, b, c, d: ref only a, d (b = 2); other only c (c = 1); b both; z unpaired. b != c, so a swap shows
+    assert (t.pairs, t.ref_only, t.other_only) == (4, 2, 1)
+    assert t.p == pytest.approx(1.0)  # binomial(3, 1/2) two-sided at 2 of 3: 2 * (1 + 3) / 8, capped at 1
     assert paired(ref, by_episode([], "x")).pairs == 0
-    # the same episode id on two splits is two episodes
-    two = {
-        **by_episode([{"episode_id": "a", "success": True}], "s1"),
-        **by_episode([{"episode_id": "a", "success": True}], "s2"),
+    # the same episode ids on two splits are different episodes, with different outcomes
+    ref2 = {**by_episode(_recs(("a", True), ("b", True)), "s1"), **by_episode(_recs(("a", False)), "s2")}
+    other2 = {
+        **by_episode(_recs(("a", False), ("b", True)), "s1"),
+        **by_episode(_recs(("a", True), ("c", True)), "s2"),
     }
-    assert paired(two, by_episode([{"episode_id": "a", "success": False}], "s1")).pairs == 1
+    # by (split, id): shared (s1,a) ref only, (s1,b) both, (s2,a) other only -> 3 pairs, 1:1. Keyed by id alone,
+    # s2's "a" would overwrite s1's: ref {a: F, b: T}, other {a: T, b: T, c: T} -> 2 pairs, 0:1
+    t2 = paired(ref2, other2)
+    assert (t2.pairs, t2.ref_only, t2.other_only) == (3, 1, 1)
 
 
 def test_adjust_writes_holm_into_each_test():

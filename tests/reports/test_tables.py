@@ -1,6 +1,7 @@
 """Tables come from records: SR and both Exec definitions checked against hand-computed values."""
 
 import pandas as pd
+import pytest
 
 from pipeline.reports.plots import plot_sr_by_method, plot_sr_vs_tau
 from pipeline.reports.tables import failures_table, summarize, summary_frame, write_tables
@@ -23,18 +24,24 @@ def rec(eid, success, sent, executed, failures=None):
     }
 
 
+# DDCG: a solved with no failed action, b failed with failed actions, c failed with none (ran out of steps): SR
+# 1/3 and episode-level Exec 2/3 differ, and neither equals its inverse (2/3, 1/3), so a swapped or inverted count shows
 RECORDS = {
-    ("ddcg", "in_distribution"): [rec("a", True, 4, 4), rec("b", False, 6, 3, {"missing": 2, "afford": 1})],
+    ("ddcg", "in_distribution"): [
+        rec("a", True, 4, 4),
+        rec("b", False, 6, 3, {"missing": 2, "afford": 1}),
+        rec("c", False, 5, 5),
+    ],
     ("lid", "in_distribution"): [rec("a", False, 10, 5, {"missing": 5})],
 }
 
 
 def test_summarize_hand_computed():
     s = summarize(RECORDS[("ddcg", "in_distribution")])
-    assert s["sr"] == 50.0
-    assert s["exec_step"] == 100.0 * 7 / 10  # executed / sent, pooled over episodes
-    assert s["exec_episode"] == 50.0  # one of two episodes had no failed action
-    assert s["planner_calls"] == 6.0
+    assert s["sr"] == 100.0 * 1 / 3  # a solved; b, c not
+    assert s["exec_step"] == 100.0 * 12 / 15  # executed / sent pooled over episodes: (4 + 3 + 5) / (4 + 6 + 5)
+    assert s["exec_episode"] == 100.0 * 2 / 3  # a and c had no failed action, b had
+    assert s["planner_calls"] == 6.0  # (5 + 7 + 6) / 3
     assert s["failures_by_error_type"] == {"afford": 1, "missing": 2}
     assert s["goal_progress"] is None  # records without goal counts (older runs)
 
@@ -50,11 +57,15 @@ def test_tables_and_plots_written(tmp_path):
     write_tables(RECORDS, "Ours: test provenance.", tmp_path)
     t2 = (tmp_path / "table2.md").read_text()
     assert "Ours: test provenance." in t2 and "re-creation" in t2
-    # Wilson 1/2: centre 0.5, half-width 1.96 * sqrt(0.125 + 1.96^2 / 16) / (1 + 1.96^2 / 2) = 0.4055
-    assert "| DDCG (paper: DDCG-GPT4) | 70.0 | 50.0 (1/2) [9.5, 90.5] | 95.0 | 94.1 |" in t2
+    # Exec 12/15 = 80.0. Wilson 1/3, z^2 = 3.8416: centre (1/3 + z^2/6) / (1 + z^2/3) = 0.97360 / 2.28053 = 0.42692,
+    # half-width 1.96 * sqrt(2/27 + z^2/36) / 2.28053 = 1.96 * 0.42519 / 2.28053 = 0.36543 -> [6.1, 79.2]
+    assert "| DDCG (paper: DDCG-GPT4) | 80.0 | 33.3 (1/3) [6.1, 79.2] | 95.0 | 94.1 |" in t2
     assert "opposite orders" in t2 and "opposite orders" in (tmp_path / "table3.md").read_text()  # the paper's mismatch
     csv = pd.read_csv(tmp_path / "table2.csv")
     assert csv.loc[csv.method == "lid", "in_distribution_sr"].item() == 0.0
+    ddcg = csv.set_index("method").loc["ddcg"]
+    assert (ddcg.in_distribution_sr, ddcg.in_distribution_exec_episode) == pytest.approx((100 / 3, 200 / 3))  # 1/3, 2/3
+    assert (ddcg.in_distribution_successes, ddcg.in_distribution_episodes, ddcg.pooled_successes) == (1, 3, 1)
     assert failures_table(RECORDS).loc["lid", "missing"] == 5
     plot_sr_by_method(summary, tmp_path / "a.png")
     plot_sr_vs_tau(pd.DataFrame({"tau": [5, 7], "beta": [1, 1], "sr": [10, 20]}), tmp_path / "b.png")
