@@ -176,100 +176,57 @@ stages:
       - reports/synthesis_test_stats.json:
           cache: false
 
-  train_cf:
-    cmd: python stages/train_critic.py feasibility
-    deps: &critic_deps
-      - stages/train_critic.py
-      - *config
-      - *io
-      - *orchestration
-      - *provenance
-      - *env
-      - *tasks
-      - *text
-      - *planner_base
-      - *planner_local
-      - *planner_beam
-      - *reproducibility
-      - *critics
-      - *dagger
-      - *agent_base
-      - *agent_lid
-      - *rollout
-      - *records
-      - data/critic_data
-    params:
-      - critics.feasibility
-      - critics.preset
-      - critics.table1_backbone
-    outs:
-      - models/cf
-    metrics:
-      - reports/critic_cf_train.json:
-          cache: false
-      - reports/training/cf/metrics.json:  # dvclive: the last logged values
-          cache: false
-    plots:
-      - reports/training/cf/plots/metrics:  # dvclive: train/ and eval/<metric>.tsv per logged step
-          cache: false
-          x: step
-
-  train_cq:
-    cmd: python stages/train_critic.py quality
-    deps: *critic_deps
-    params:
-      - critics.quality
-      - critics.preset
-      - critics.table1_backbone
-    outs:
-      - models/cq
-    metrics:
-      - reports/critic_cq_train.json:
-          cache: false
-      - reports/training/cq/metrics.json:  # dvclive: the last logged values
-          cache: false
-    plots:
-      - reports/training/cq/plots/metrics:  # dvclive: train/ and eval/<metric>.tsv per logged step
-          cache: false
-          x: step
-
-  train_cq_progress:  # ours: C_Q on the progress_score labels, with C_Q's params
-    cmd: python stages/train_critic.py quality_progress
-    deps: *critic_deps
-    params:
-      - critics.quality
-      - critics.preset
-      - critics.table1_backbone
-    outs:
-      - models/cq_progress
-    metrics:
-      - reports/critic_cq_progress_train.json:
-          cache: false
-      - reports/training/cq_progress/metrics.json:  # dvclive: the last logged values
-          cache: false
-    plots:
-      - reports/training/cq_progress/plots/metrics:  # dvclive: train/ and eval/<metric>.tsv per logged step
-          cache: false
-          x: step
-
-  train_dgap:
-    cmd: python stages/train_critic.py dgap
-    deps: *critic_deps
-    params:
-      - critics.dgap
-      - critics.preset
-      - critics.table1_backbone
-    outs:
-      - models/dgap
-    metrics:
-      - reports/critic_dgap_train.json:
-          cache: false
-      - reports/training/dgap/metrics.json:  # dvclive: the last logged values
-          cache: false
-    plots:
-      - reports/training/dgap/plots/metrics:  # dvclive: train/ and eval/<metric>.tsv per logged step
-          cache: false
-          x: step
+  train_critic:  # one stage per critic of pipeline/critics/base.py's CRITICS: train_critic@cf, @cq, @dgap, @cq_progress
+    foreach:  # <short>: the critic's name (the script's argument) and its params section
+      cf:
+        critic: feasibility
+        params: critics.feasibility
+      cq:
+        critic: quality
+        params: critics.quality
+      dgap:
+        critic: dgap
+        params: critics.dgap
+      cq_progress:  # ours: C_Q on the progress_score labels, with C_Q's params
+        critic: quality_progress
+        params: critics.quality
+    do:
+      cmd: python stages/train_critic.py ${item.critic}
+      deps:
+        - stages/train_critic.py
+        - *config
+        - *io
+        - *orchestration
+        - *provenance
+        - *env
+        - *tasks
+        - *text
+        - *planner_base
+        - *planner_local
+        - *planner_beam
+        - *reproducibility
+        - *critics
+        - *dagger
+        - *agent_base
+        - *agent_lid
+        - *rollout
+        - *records
+        - data/critic_data
+      params:
+        - ${item.params}
+        - critics.preset
+        - critics.table1_backbone
+      outs:
+        - models/${key}
+      metrics:
+        - reports/critic_${key}_train.json:
+            cache: false
+        - reports/training/${key}/metrics.json:  # dvclive: the last logged values
+            cache: false
+      plots:
+        - reports/training/${key}/plots/metrics:  # dvclive: train/ and eval/<metric>.tsv per logged step
+            cache: false
+            x: step
 
   evaluate_critics:
     cmd: python stages/evaluate_critics.py
@@ -449,7 +406,7 @@ stages:
           y: sr
           template: bar_horizontal
 
-# Training curves of the critics (dvclive, see train_cf/train_cq/train_dgap), x = the Trainer's step:
+# Training curves of the critics (dvclive, see train_critic), x = the Trainer's step:
 # `dvc plots show` / `dvc plots diff` draw the train and validation loss and the validation metrics per critic.
 plots:
   - cf_loss:

@@ -10,7 +10,8 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
+from pipeline import dvc_stages
+from pipeline.critics.base import CRITICS
 
 # Overrides of params.yaml for minutes per stage on 2 cores; task_runner sequential: cProfile sees one process.
 TINY_PARAMS: dict = {
@@ -33,7 +34,8 @@ TINY_PARAMS: dict = {
     },
     "synthesis": {"max_train_states": 40, "max_eval_states": 8},
     "critics": {
-        kind: {"epochs": 0.5, "max_train_rows": 64, "max_val_rows": 32} for kind in ("feasibility", "quality", "dgap")
+        section: {"epochs": 0.5, "max_train_rows": 64, "max_val_rows": 32}
+        for section in dict.fromkeys(s.params for s in CRITICS.values())
     },
     "evaluation": {
         "episodes_per_split": 2,
@@ -80,7 +82,7 @@ def _covers(out: str, dep: str) -> bool:
 def load_stages(dvc_yaml: str | Path) -> list[Stage]:
     """dvc.yaml's stages in DAG order: a stage comes after every stage whose outputs it reads; otherwise
     in the file's order."""
-    raw = yaml.safe_load(Path(dvc_yaml).read_text())["stages"]
+    raw = dvc_stages.load(dvc_yaml)
     stages = [
         Stage(
             name,

@@ -29,7 +29,7 @@ import psutil  # noqa: E402
 
 import pipeline.orchestration  # noqa: E402,F401  (first: Prefect's settings before Prefect is imported)
 from pipeline.config import load_params  # noqa: E402
-from pipeline.critics.base import CRITIC_DIRS  # noqa: E402
+from pipeline.critics.base import critic_dirs  # noqa: E402
 from pipeline.evaluation.flow import episode_rows, make_spec  # noqa: E402
 from pipeline.evaluation.runner import run_jobs  # noqa: E402
 from pipeline.records import read_records  # noqa: E402
@@ -51,7 +51,7 @@ def main() -> None:
     spec = make_spec(
         params,
         "models/planner",
-        {} if args.no_critics else CRITIC_DIRS,
+        {} if args.no_critics else critic_dirs(tune=True),
         tuning["tau"],
         tuning["beta"],
         tuning.get("dgap_threshold"),

@@ -34,7 +34,7 @@ import pipeline.orchestration  # noqa: E402,F401  (first: Prefect's settings bef
 
 def run(args) -> None:
     from pipeline.config import load_params
-    from pipeline.critics.base import CRITIC_DIRS
+    from pipeline.critics.base import critic_dirs
     from pipeline.evaluation.flow import episode_rows, make_spec
     from pipeline.evaluation.runner import run_jobs
 
@@ -50,7 +50,7 @@ def run(args) -> None:
     spec = make_spec(
         params,
         "models/planner",
-        {k: v for k, v in CRITIC_DIRS.items() if k in args.critics},
+        critic_dirs(tune=True) if args.critics is None else critic_dirs(args.critics),
         tuning["tau"],
         tuning["beta"],
         tuning.get("dgap_threshold"),
@@ -234,7 +234,7 @@ def main() -> None:
     r.add_argument("--fallback", default=None, help="evaluation.fallback: best_rejected | walk")
     r.add_argument("--tuning", default="reports/tuning.json", help="tau, beta and thresholds from this file")
     r.add_argument("--workers", type=int, default=2)
-    r.add_argument("--critics", nargs="*", default=["feasibility", "quality", "dgap"], help="those to load")
+    r.add_argument("--critics", nargs="*", default=None, help="those to load (default: tune's)")
     r.add_argument("--program-writer", default="models/program_writer", help="ProgPrompt's and Tree-Planner's")
     r.add_argument("--no-restore", action="store_true", help="Tree-Planner's backtracking without restoring")
     c = sub.add_parser("compare")

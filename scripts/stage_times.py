@@ -8,10 +8,9 @@ import argparse
 import sys
 from pathlib import Path
 
-import yaml
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from pipeline import dvc_stages  # noqa: E402
 from pipeline.stage_times import markdown, stage_times  # noqa: E402
 
 
@@ -20,7 +19,7 @@ def main() -> None:
     ap.add_argument("--timings", type=Path, default=Path("reports/timings"))
     ap.add_argument("--out", type=Path, default=Path("reports"))
     args = ap.parse_args()
-    order = list(yaml.safe_load(Path("dvc.yaml").read_text())["stages"])
+    order = list(dvc_stages.load("dvc.yaml"))
     times = stage_times(args.timings, order)
     (args.out / "stage_times.md").write_text(markdown(times))
 

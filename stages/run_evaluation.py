@@ -6,10 +6,9 @@ shadow the `evaluate` package. Outs: data/records/main/ and data/records/ablatio
 
 from pipeline.orchestration import run_stage  # first: it sets Prefect's environment before Prefect is imported
 
-from pipeline.critics.base import CRITIC_DIRS, PROGRESS_CQ_DIR  # noqa: E402
+from pipeline.critics.base import critic_dirs  # noqa: E402
 from pipeline.evaluation.flow import ABLATIONS, TEST_SPLITS, evaluate_flow  # noqa: E402
 
-ALL_CRITICS = {**CRITIC_DIRS, "quality_progress": PROGRESS_CQ_DIR}  # ddcg_cq_progress's C_Q too
 RECORDS = {"main": "data/records/main", "ablations": "data/records/ablations"}
 
 
@@ -22,7 +21,7 @@ def body(p):
         list(TEST_SPLITS),
         "data/test_episodes",  # built by build_test_episodes from episodes.test_seed
         "models/planner",
-        ALL_CRITICS,
+        critic_dirs(),  # ddcg_cq_progress's C_Q too
         "reports/tuning.json",
         records,
         program_writer_dir="models/program_writer",
@@ -34,7 +33,7 @@ def body(p):
             ["validation"],
             "data/episodes",
             "models/planner",
-            CRITIC_DIRS,  # lid reads none; the same as before the stages merged
+            critic_dirs(tune=True),  # lid reads none; the same as before the stages merged
             "reports/tuning.json",
             RECORDS["main"],
         )

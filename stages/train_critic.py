@@ -1,36 +1,37 @@
-"""DVC stages train_cf / train_cq / train_cq_progress / train_dgap:
-`python stages/train_critic.py feasibility|quality|quality_progress|dgap` (params `critics.<kind>`; the progress
-C_Q trains with `critics.quality`, on the `progress_score` label column). Outs: models/<cf|cq|cq_progress|dgap>/."""
+"""DVC stages train_critic@<short> (dvc.yaml's foreach, one per entry of pipeline.critics.base.CRITICS):
+`python stages/train_critic.py <critic>`, e.g. `quality_progress`, the C_Q trained with `critics.quality` on the
+`progress_score` labels. Outs: the critic's model_dir, train_report and curves_dir."""
 
 import sys
 import tempfile
 
 from pipeline.orchestration import run_stage  # first: it sets Prefect's environment before Prefect is imported
 
+from pipeline.critics.base import CRITICS, kind_spec  # noqa: E402
 from pipeline.critics.flow import train_critic_flow  # noqa: E402
 from pipeline.critics.synthesis import copy_with_label  # noqa: E402
 
 DATA = "data/critic_data"
-# argument -> (critic kind, model dir under models/, the critic-data column its labels come from)
-CRITICS = {
-    "feasibility": ("feasibility", "cf", "score"),
-    "quality": ("quality", "cq", "score"),
-    "quality_progress": ("quality", "cq_progress", "progress_score"),
-    "dgap": ("dgap", "dgap", "score"),
-}
 
 
-def body(p, which: str) -> dict:
-    kind, name, column = CRITICS[which]
-    with tempfile.TemporaryDirectory(prefix=f"critic-data-{name}-") as tmp:
-        data = DATA if column == "score" else str(copy_with_label(DATA, column, tmp))
+def body(p, name: str) -> dict:
+    spec = CRITICS[name]
+    with tempfile.TemporaryDirectory(prefix=f"critic-data-{spec.short}-") as tmp:
+        # a critic whose labels are not its kind's own column trains on a copy holding them in that column
+        own = kind_spec(spec.kind).label_column == spec.label_column
+        data = DATA if own else str(copy_with_label(DATA, spec.label_column, tmp))
         return train_critic_flow(
-            kind, p.critics.train_params(kind), data, f"models/{name}", f"reports/critic_{name}_train.json"
+            spec.kind,
+            p.critics.train_params(spec.params),
+            data,
+            spec.model_dir,
+            spec.train_report,
+            spec.curves_dir,
         )
 
 
 if __name__ == "__main__":
-    which = sys.argv[1] if len(sys.argv) == 2 else ""
-    if which not in CRITICS:
+    name = sys.argv[1] if len(sys.argv) == 2 else ""
+    if name not in CRITICS:
         sys.exit(f"usage: train_critic.py {{{'|'.join(CRITICS)}}}")
-    run_stage(f"train_{CRITICS[which][1]}", lambda p: body(p, which))
+    run_stage(CRITICS[name].stage, lambda p: body(p, name))

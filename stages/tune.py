@@ -3,7 +3,7 @@ Outs: reports/tuning.json."""
 
 from pipeline.orchestration import run_stage  # first: it sets Prefect's environment before Prefect is imported
 
-from pipeline.critics.base import CRITIC_DIRS  # noqa: E402
+from pipeline.critics.base import critic_dirs  # noqa: E402
 from pipeline.evaluation.flow import tune_flow  # noqa: E402
 
 if __name__ == "__main__":
@@ -13,7 +13,7 @@ if __name__ == "__main__":
             p,
             "data/episodes",
             "models/planner",
-            CRITIC_DIRS,
+            critic_dirs(tune=True),
             "data/critic_data",
             "data/records/tuning",
             "reports/tuning.json",

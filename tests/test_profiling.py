@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from pipeline import dvc_stages
 from pipeline.config import parse_params
 from pipeline.profiling import (
     TINY_PARAMS,
@@ -153,20 +154,24 @@ def test_render(profile):
 def test_stage_order_and_commands_of_dvc_yaml():
     stages = load_stages(REPO / "dvc.yaml")
     names = [s.name for s in stages]
-    assert set(names) == set(yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"])
+    assert set(names) == set(dvc_stages.load(REPO / "dvc.yaml"))
     assert names[0] == "build_episodes" and names[-1] == "report"
     for i, st in enumerate(stages):  # every producer of a dep comes first
         for other in stages[i + 1 :]:
             assert not any(d == o or d.startswith(o + "/") for o in other.outs for d in st.deps), (st.name, other.name)
-    assert names.index("train_planner") < names.index("synthesize") < names.index("train_cf") < names.index("tune")
+    assert (
+        names.index("train_planner") < names.index("synthesize") < names.index("train_critic@cf") < names.index("tune")
+    )
     assert names.index("tune") < names.index("evaluate") < names.index("report")
     by_name = {s.name: s for s in stages}
     assert by_name["synthesize_test"].cmd == "python stages/synthesize.py test"
     assert "reports/tuning.json" in by_name["tune"].outs  # a metrics file evaluate reads
-    argv = profiled_command(by_name["train_cf"].cmd, "/tmp/x.prof", python="py")
+    argv = profiled_command(by_name["train_critic@cf"].cmd, "/tmp/x.prof", python="py")
     assert argv == ["py", "-m", "cProfile", "-o", "/tmp/x.prof", "stages/train_critic.py", "feasibility"]
-    assert upstream(stages, {"train_cf"}) == {"train_cf", "synthesize", "train_planner", "build_episodes"}
-    assert {"build_test_episodes", "synthesize_test", "train_cq_progress"} <= upstream(stages, {"evaluate_critics"})
+    assert upstream(stages, {"train_critic@cf"}) == {"train_critic@cf", "synthesize", "train_planner", "build_episodes"}
+    assert {"build_test_episodes", "synthesize_test", "train_critic@cq_progress"} <= upstream(
+        stages, {"evaluate_critics"}
+    )
 
 
 def test_stage_order_follows_deps_not_the_file(tmp_path):

@@ -9,6 +9,7 @@ from pipeline.agents.lid import LIDAgent
 from pipeline.agents.lid_checked import LIDCheckedAgent
 from pipeline.agents.open_loop import ProgPromptAgent, TreePlannerAgent
 from pipeline.agents.oracle import ORACLE_METHODS, OracleDDCGAgent
+from pipeline.critics.base import CRITICS, reads
 
 METHODS = (
     "lid",
@@ -32,19 +33,14 @@ OPEN_LOOP = ("progprompt", "tree_planner")  # whole programs first; under `local
 
 DEFAULT_N_CANDIDATES = 4
 
-_CRITIC_ALIASES = {
-    "feasibility": ("feasibility", "cf", "c_f"),
-    "quality": ("quality", "cq", "c_q"),
-    "quality_progress": ("quality_progress", "cq_progress"),
-    "dgap": ("dgap",),
-}
 
-
-def _critic(critics: dict, name: str, method: str, needed: bool = True):
-    for k in _CRITIC_ALIASES[name]:
+def _critic(critics: dict, name: str, method: str):
+    """critics[name] (or under one of its aliases); an error if `method` needs it (CRITICS' `agents`) and it is
+    missing, else None."""
+    for k in (name, *CRITICS[name].aliases):
         if critics.get(k) is not None:
             return critics[k]
-    if needed:
+    if name in reads(method):
         raise ValueError(
             f"method {method!r} needs critics[{name!r}]; got {sorted(k for k, v in critics.items() if v is not None)}"
         )
@@ -69,8 +65,8 @@ def make_agent(
 
     planner: a pipeline.planners.base.Planner. critics: {'feasibility': C_F, 'quality': C_Q,
     'quality_progress': C_Q on progress labels, 'dgap': DGAP's regressor}, only those the method uses are
-    required (ddcg_oracle uses none, ddcg_oracle_cf C_Q only, ddcg_oracle_cq C_F only: the oracle is built
-    here). params: the evaluation
+    required (pipeline.critics.base.CRITICS' `agents`: ddcg_oracle uses none, ddcg_oracle_cf C_Q only,
+    ddcg_oracle_cq C_F only: the oracle is built here). params: the evaluation
     section (pipeline.config.EvaluationParams) or the whole Params: candidate_budget, fallback,
     selection, sim_feedback, feasibility_threshold; planner_timeout_s where present; num_candidates (a proposal
     round's width) from params.planner when the whole Params is given (else n_candidates, default 4).
@@ -159,13 +155,13 @@ def make_agent(
         )
         agent.method = method
         return agent
-    use_cf, use_cq = method in ("ddcg", "ddcg_no_cq", "ddcg_no_sim"), method in ("ddcg", "ddcg_no_cf", "ddcg_no_sim")
+    use_cf, use_cq = "feasibility" in reads(method), "quality" in reads(method)
     if method == "ddcg_no_sim":  # DDCG on the critics' feedback alone: the simulator's failures are not read
         guided["sim_feedback"] = False
     agent = DDCGAgent(
         planner,
-        _critic(critics, "feasibility", method, use_cf),
-        _critic(critics, "quality", method, use_cq),
+        _critic(critics, "feasibility", method),
+        _critic(critics, "quality", method),
         tau=tau,
         beta=beta,
         use_cf=use_cf,

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from pipeline.critics.base import CRITICS, CriticSpec, kind_spec
 from pipeline.critics.metric_modules import feasibility_metrics, load_metric, regression_metrics
 from pipeline.critics.model import check_frame
 from pipeline.critics.scorer import load_critic
@@ -174,29 +175,29 @@ def evaluate_regressor(critic, df: pd.DataFrame) -> dict:
 
 
 def evaluate_critics(
-    cf_path: str | Path | None,
-    cq_path: str | Path | None,
-    dgap_path: str | Path | None,
+    model_dirs: dict[str, str | Path | None],
     data_by_split: dict[str, pd.DataFrame],
     *,
     threshold: float = 0.5,
     quantize: bool = False,
     batch_size: int = 64,
-    cq_progress_path: str | Path | None = None,
     load: Callable[[str | Path], object] | None = None,
 ) -> dict:
-    """Metrics of each given critic (a None path is skipped) on each split; JSON-able (None for undefined).
-    The C_Q trained on progress labels (`cq_progress_path`) is scored against `progress_score`, its label.
+    """Metrics of each critic of `model_dirs` ({name of pipeline.critics.base.CRITICS: its directory}, a None
+    directory is skipped) on each split, under the critic's `short` name; JSON-able (None for undefined).
+    A critic is scored against its own label column (the progress C_Q against `progress_score`) on its `rows`;
+    one trained on every row is also scored on the feasible rows alone (`feasible_rows`).
     `load` turns a critic directory into its scorer (default: `load_critic` with `batch_size`, `quantize`)."""
     load = load or (lambda p: load_critic(p, batch_size=batch_size, quantize=quantize))
-    critics = {
-        name: load(p)
-        for name, p in (("cf", cf_path), ("cq", cq_path), ("dgap", dgap_path), ("cq_progress", cq_progress_path))
-        if p is not None
-    }
-    for name, want in (("cf", "feasibility"), ("cq", "quality"), ("dgap", "dgap"), ("cq_progress", "quality")):
-        if name in critics and critics[name].kind != want:
-            raise ValueError(f"{critics[name].path}: expected a {want} critic, found kind {critics[name].kind!r}")
+    unknown = sorted(set(model_dirs) - set(CRITICS))
+    if unknown:
+        raise ValueError(f"unknown critic(s) {unknown}; known: {list(CRITICS)}")
+    specs = [s for n, s in CRITICS.items() if model_dirs.get(n) is not None]
+    critics = {s.short: load(model_dirs[s.name]) for s in specs}
+    for s in specs:
+        found = critics[s.short]
+        if found.kind != s.kind:
+            raise ValueError(f"{found.path}: expected a {s.kind} critic, found kind {found.kind!r}")
     report: dict = {
         "splits": {},
         "threshold": threshold,
@@ -217,27 +218,33 @@ def evaluate_critics(
             "feasible_rows": int((df["feasible"] == 1).sum()),
             "stop_rows": stop_rule_reference(df),
         }
-        if "cf" in critics:
-            entry["cf"] = evaluate_feasibility(critics["cf"], df, threshold)
-        if "cq" in critics:
-            entry["cq"] = evaluate_regressor(critics["cq"], df[df["feasible"] == 1])
-        if "dgap" in critics:
-            entry["dgap"] = evaluate_regressor(critics["dgap"], df)
-            entry["dgap"]["feasible_rows"] = evaluate_regressor(critics["dgap"], df[df["feasible"] == 1])
-        if "cq_progress" in critics:
-            feasible = df[df["feasible"] == 1]
-            entry["cq_progress"] = evaluate_regressor(
-                critics["cq_progress"], feasible.assign(score=feasible["progress_score"])
-            )
+        for s in specs:
+            entry[s.short] = _evaluate(s, critics[s.short], df, threshold)
         report["splits"][split] = entry
     report["targets"] = _targets(report["splits"])
     return report
 
 
+def _evaluate(spec: CriticSpec, critic, df: pd.DataFrame, threshold: float) -> dict:
+    """One critic's metrics on one split: its rows, its label column as the kind's own."""
+    if spec.output == "p_feasible":
+        return evaluate_feasibility(critic, df, threshold)
+    own = kind_spec(spec.kind).label_column
+
+    def labelled(rows: pd.DataFrame) -> pd.DataFrame:
+        return rows if spec.label_column == own else rows.assign(**{own: rows[spec.label_column]})
+
+    feasible = df[df["feasible"] == 1]
+    res = evaluate_regressor(critic, labelled(feasible if spec.rows == "feasible" else df))
+    if spec.rows == "all":
+        res["feasible_rows"] = evaluate_regressor(critic, labelled(feasible))
+    return res
+
+
 def _targets(splits: dict) -> dict:
     out = {}
     for split in ("novel_scenes", "novel_tasks"):
-        acc = splits.get(split, {}).get("cf", {}).get("accuracy")
+        acc = splits.get(split, {}).get(CRITICS["feasibility"].short, {}).get("accuracy")
         if acc is not None:
             out[f"cf_accuracy_{split}"] = {
                 "value": acc,
@@ -245,7 +252,7 @@ def _targets(splits: dict) -> dict:
                 "met": acc >= TARGETS["cf_accuracy"],
             }
     for split, entry in splits.items():
-        rho = entry.get("cq", {}).get("spearman")
+        rho = entry.get(CRITICS["quality"].short, {}).get("spearman")
         if rho is not None and split != "train":
             out[f"cq_spearman_{split}"] = {
                 "value": rho,

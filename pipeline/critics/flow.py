@@ -1,4 +1,4 @@
-"""Prefect flows of the `synthesize`, `train_cf` / `train_cq` / `train_dgap` and `evaluate_critics` stages."""
+"""Prefect flows of the `synthesize`, `train_critic@<critic>` and `evaluate_critics` stages."""
 
 from __future__ import annotations
 
@@ -10,7 +10,6 @@ from pipeline.config import CriticScoringParams, CriticTrainParams, SynthesisPar
 from pipeline.io import atomic_path, write_json, write_parquet
 
 SPLITS = ("train", "validation", "in_distribution", "novel_scenes", "novel_tasks")
-TRAINING_CURVES_DIR = Path("reports/training")  # <dir>/<cf|cq|dgap>: dvclive files, plots of dvc.yaml
 
 
 @flow(name="synthesize-critic-data", log_prints=False, persist_result=False)
@@ -75,15 +74,14 @@ def train_critic_flow(
     data_dir: str,
     out_dir: str,
     report_path: str,
-    curves_dir: str | None = None,
+    curves_dir: str,
 ) -> dict:
-    """One critic into `out_dir`, its dvclive training curves into `curves_dir` (default
-    reports/training/<out_dir's name>, the stage's plots), both written atomically."""
+    """One critic of kind `kind` into `out_dir`, its dvclive training curves into `curves_dir` (the stage's
+    plots), both written atomically."""
     from pipeline.critics.model import load_critic_data, train_critic
 
     train = load_critic_data(Path(data_dir) / "train.parquet")
     val = load_critic_data(Path(data_dir) / "validation.parquet")
-    curves_dir = curves_dir or str(TRAINING_CURVES_DIR / Path(out_dir).name)
     with atomic_path(out_dir) as tmp, atomic_path(curves_dir) as curves_tmp:
         meta = train_critic(kind, train, val, params, tmp, curves_dir=curves_tmp)
     write_json(meta, report_path)
@@ -94,9 +92,9 @@ def train_critic_flow(
 def evaluate_critics_flow(
     model_dirs: dict[str, str], data_dirs: tuple[str, ...], report_path: str, scoring: CriticScoringParams
 ) -> dict:
-    """Every held-out split found in `data_dirs` (validation beside train, the test splits apart), scored by the
-    scorer the agents use online (`scoring`: int8 when `quantize` is on); with int8, the fp32 metrics beside
-    them under "fp32"."""
+    """Every critic of `model_dirs` ({name: directory}) on every held-out split found in `data_dirs` (validation
+    beside train, the test splits apart), scored by the scorer the agents use online (`scoring`: int8 when
+    `quantize` is on); with int8, the fp32 metrics beside them under "fp32"."""
     from pipeline.critics import scorer
     from pipeline.critics.evaluation import evaluate_critics
     from pipeline.critics.model import load_critic_data
@@ -105,14 +103,7 @@ def evaluate_critics_flow(
     data = {s: load_critic_data(files[s]) for s in SPLITS if s != "train" and s in files}
 
     def evaluate(load):
-        return evaluate_critics(
-            model_dirs["feasibility"],
-            model_dirs["quality"],
-            model_dirs["dgap"],
-            data,
-            cq_progress_path=model_dirs.get("quality_progress"),
-            load=load,
-        )
+        return evaluate_critics(model_dirs, data, load=load)
 
     metrics = evaluate(lambda p: scorer.load_critic_from_params(p, scoring))  # as runner.components loads them
     metrics["scorer"] = {"as_online": True, **scoring.model_dump()}

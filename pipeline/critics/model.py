@@ -40,6 +40,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.config import CriticTrainParams
+from pipeline.critics.base import kind_spec
 from pipeline.io import atomic_path
 from pipeline.reproducibility import reproducible_torch
 from pipeline.text import ACTION_SEP, CRITIC_RENDERING_VERSION, with_goal_check
@@ -50,7 +51,6 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import torch  # noqa: E402  (after OMP_WAIT_POLICY)
 
-CRITIC_KINDS = ("feasibility", "quality", "dgap")
 META_FILE = "critic_meta.json"
 HEAD_FILE = "critic_head.safetensors"
 ARCHITECTURE = "candidate-mean-pool-v1"  # how the output is read from the encoder; stored with checkpoints
@@ -64,8 +64,6 @@ PACK_KEYS = ("input_ids", "token_type_ids", "position_ids", "segment_ids", "cand
 _PAD_VALUES = {"token_type_ids": 0, "position_ids": 0, "segment_ids": -1, "candidate_ids": 0}
 _ID_RE = re.compile(r"\((\d+)\)")  # "cup(1002)" -> "cup 1002": "(", ")" are a WordPiece token each
 REQUIRED_COLUMNS = ("text", "feasible", "score", "kind", "perturbation")
-# Regression targets: (score - center) / scale, so both regressors start near their target range.
-LABEL_SCALING = {"quality": (6.5, 3.5), "dgap": (5.0, 5.0)}
 
 log = logging.getLogger(__name__)
 
@@ -269,6 +267,7 @@ class CandidatePooledCritic(torch.nn.Module):
         super().__init__()
         self.encoder = encoder
         self.kind = kind
+        self.objective = kind_spec(kind).loss  # bce: one logit; mse: a scaled regression target
         self.dropout = torch.nn.Dropout(float(getattr(encoder.config, "hidden_dropout_prob", 0.1)))
         self.head = torch.nn.Linear(encoder.config.hidden_size, 1)
         self.position_offset = _position_offset(encoder.config)
@@ -316,7 +315,7 @@ class CandidatePooledCritic(torch.nn.Module):
         if labels is None:
             return {"logits": logits}
         labels = labels.to(logits.dtype).view_as(logits)
-        if self.kind == "feasibility":
+        if self.objective == "bce":
             loss = torch.nn.functional.binary_cross_entropy_with_logits(logits, labels, reduction="none")
         else:
             loss = torch.nn.functional.mse_loss(logits, labels, reduction="none")
@@ -356,10 +355,8 @@ def check_frame(df: pd.DataFrame, what: str) -> None:
 
 
 def critic_rows(df: pd.DataFrame, kind: str) -> pd.DataFrame:
-    """The rows a critic learns from: all of them, or the feasible ones for C_Q."""
-    if kind not in CRITIC_KINDS:
-        raise ValueError(f"unknown critic kind {kind!r}; expected one of {CRITIC_KINDS}")
-    return df[df["feasible"] == 1] if kind == "quality" else df
+    """The rows a critic learns from: all of them, or the feasible ones for C_Q (its kind's `rows`)."""
+    return df[df["feasible"] == 1] if kind_spec(kind).rows == "feasible" else df
 
 
 def sample_rows(df: pd.DataFrame, max_rows: int | None, seed: int) -> pd.DataFrame:
@@ -380,10 +377,11 @@ def sample_rows(df: pd.DataFrame, max_rows: int | None, seed: int) -> pd.DataFra
 
 
 def labels_for(df: pd.DataFrame, kind: str) -> np.ndarray:
-    if kind == "feasibility":
-        return df["feasible"].to_numpy(np.float32)
-    center, scale = LABEL_SCALING[kind]
-    return ((df["score"].to_numpy(np.float64) - center) / scale).astype(np.float32)
+    """The kind's label column: 0/1 for a classifier, else scaled to about [-1, 1] (label_center, label_scale)."""
+    spec = kind_spec(kind)
+    if spec.loss == "bce":
+        return df[spec.label_column].to_numpy(np.float32)
+    return ((df[spec.label_column].to_numpy(np.float64) - spec.label_center) / spec.label_scale).astype(np.float32)
 
 
 def candidate_verb(text: str) -> str:
@@ -400,7 +398,7 @@ def row_weights(df: pd.DataFrame, kind: str, balance: str) -> np.ndarray | None:
     `switchoff` hold 3-10 infeasible rows per feasible one, while online most proposals of a good planner are
     feasible and a rejected right action costs the episode more than a failed step.
     """
-    if balance == "none" or kind != "feasibility":
+    if balance == "none" or kind_spec(kind).loss != "bce":
         return None
     if balance != "verb":
         raise ValueError(f"unknown class_balance {balance!r}; expected 'none' or 'verb'")
@@ -443,12 +441,14 @@ def _packs_per_batch(rows_per_batch: int, n_rows: int, n_packs: int) -> int:
 def _compute_metrics(kind: str):
     from pipeline.critics.metric_modules import feasibility_metrics, regression_metrics
 
+    spec = kind_spec(kind)
+
     def compute(eval_pred):
         out = np.asarray(eval_pred.predictions, dtype=np.float64).reshape(-1)
         y = np.asarray(eval_pred.label_ids, dtype=np.float64).reshape(-1)
-        if kind == "feasibility":
+        if spec.loss == "bce":
             return feasibility_metrics(y.astype(int), 1.0 / (1.0 + np.exp(-out)))
-        center, scale = LABEL_SCALING[kind]
+        center, scale = spec.label_center, spec.label_scale
         return regression_metrics(y * scale + center, out * scale + center)
 
     return compute
@@ -556,12 +556,13 @@ def _train_critic(
 
     check_frame(train_df, "training data")
     check_frame(val_df, "validation data")
+    spec = kind_spec(kind)
     train = sample_rows(critic_rows(train_df, kind), params.max_train_rows, params.seed)
     val = sample_rows(critic_rows(val_df, kind), params.max_val_rows, params.seed)
     if len(train) == 0 or len(val) == 0:
         raise CriticDataError(f"{kind} critic: no usable rows (train {len(train)}, validation {len(val)})")
-    if kind == "feasibility" and train["feasible"].nunique() < 2:
-        raise CriticDataError("feasibility critic: the training rows hold only one class")
+    if spec.loss == "bce" and train[spec.label_column].nunique() < 2:
+        raise CriticDataError(f"{kind} critic: the training rows hold only one class")
 
     set_seed(params.seed)
     tokenizer, model = load_backbone(params, kind)
@@ -638,21 +639,20 @@ def _train_critic(
         model.save(tmp)
         tokenizer.save_pretrained(str(tmp))
         shutil.rmtree(tmp.parent / "checkpoints", ignore_errors=True)
-        center, scale = LABEL_SCALING.get(kind, (0.0, 1.0))
         meta = {
             "kind": kind,
-            "output": "p_feasible" if kind == "feasibility" else "score",
+            "output": spec.output,
             "rendering_version": CRITIC_RENDERING_VERSION,
             "input_format": INPUT_FORMAT,
             "architecture": ARCHITECTURE,
-            "loss": "bce" if kind == "feasibility" else "mse" + (" + pairwise rank" if params.rank_loss_weight else ""),
+            "loss": spec.loss + ("" if spec.loss == "bce" or not params.rank_loss_weight else " + pairwise rank"),
             "backbone": params.backbone,
             "num_layers": int(model.encoder.config.num_hidden_layers),
             "frozen_layers": params.frozen_layers,
             "max_length": params.max_length,
             "goal_check": params.goal_check,
-            "label_center": center,
-            "label_scale": scale,
+            "label_center": spec.label_center,
+            "label_scale": spec.label_scale,
             "train_rows": len(train),
             "val_rows": len(val),
             "train_rows_by_kind": {str(k): int(v) for k, v in train["kind"].value_counts().sort_index().items()},

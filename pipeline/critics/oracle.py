@@ -2,7 +2,7 @@
 
 `progress_label` scores a candidate by the steps it costs on the way to the goal against the expert's action,
 both simulated from the same state with `expert_plan_from` planning the rest. The synthesis writes it as the
-`progress_score` column (the C_Q of `train_cq_progress`); `OracleCritics` computes it online, with the
+`progress_score` column (the C_Q of `train_critic@cq_progress`); `OracleCritics` computes it online, with the
 simulator's verdict as C_F, for the `ddcg_oracle` upper bound.
 """
 

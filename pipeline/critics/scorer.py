@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.critics.base import kind_spec, kinds
 from pipeline.critics.model import (
     ARCHITECTURE,
-    CRITIC_KINDS,
     HEAD_FILE,
     INPUT_FORMAT,
     MAX_PACK_CANDIDATES,
@@ -30,7 +30,6 @@ from pipeline.critics.model import (
 from pipeline.text import CRITIC_RENDERING_VERSION, RenderingMismatch, check_rendering
 
 WEIGHT_FILES = ("model.safetensors", "pytorch_model.bin")
-TRAIN_STAGES = {"feasibility": "train_cf", "quality": "train_cq", "dgap": "train_dgap"}  # dvc.yaml
 
 
 class CriticLoadError(ValueError):
@@ -49,9 +48,9 @@ def read_meta(path: str | Path) -> dict:
         meta = json.loads(meta_path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise CriticLoadError(f"{meta_path}: not valid JSON ({e})") from None
-    if not isinstance(meta, dict) or meta.get("kind") not in CRITIC_KINDS:
+    if not isinstance(meta, dict) or meta.get("kind") not in kinds():
         found = meta.get("kind") if isinstance(meta, dict) else meta
-        raise CriticLoadError(f"{meta_path}: 'kind' must be one of {CRITIC_KINDS}, found {found!r}")
+        raise CriticLoadError(f"{meta_path}: 'kind' must be one of {kinds()}, found {found!r}")
     check_rendering(meta.get("rendering_version"), f"critic {d}", CRITIC_RENDERING_VERSION)
     if meta.get("architecture") != ARCHITECTURE:
         raise CriticLoadError(
@@ -60,7 +59,7 @@ def read_meta(path: str | Path) -> dict:
     if meta.get("input_format") != INPUT_FORMAT:
         raise RenderingMismatch(
             f"critic {d} was trained on input format {meta.get('input_format')!r}, "
-            f"this code encodes {INPUT_FORMAT!r}: retrain it (`dvc repro {TRAIN_STAGES[meta['kind']]}`)"
+            f"this code encodes {INPUT_FORMAT!r}: retrain it (`dvc repro {kind_spec(meta['kind']).stage}`)"
         )
     return meta
 
@@ -254,6 +253,9 @@ class QualityScorer(_Critic):
         return self._values(texts)
 
 
+SCORERS = {c.__name__: c for c in (FeasibilityScorer, QualityScorer)}  # a CriticSpec's `scorer`
+
+
 def quantize_dynamic_int8(model):
     """Dynamic int8 for the Linear layers (weights int8, activations quantised per batch); CPU only."""
     import warnings
@@ -273,12 +275,13 @@ def load_critic(
     quantize: bool = False,
     num_threads: int | None = None,
 ) -> FeasibilityScorer | QualityScorer:
-    """A trained critic directory -> FeasibilityScorer (kind 'feasibility') or QualityScorer ('quality', 'dgap').
+    """A trained critic directory -> its kind's scorer (pipeline.critics.base.CRITICS): FeasibilityScorer
+    (kind 'feasibility') or QualityScorer ('quality', 'dgap').
 
     Raises FileNotFoundError (missing directory, meta or weights), CriticLoadError (corrupt files) or
     pipeline.text.RenderingMismatch (trained on another text rendering), each naming the file."""
     kind = read_meta(path)["kind"]
-    cls = FeasibilityScorer if kind == "feasibility" else QualityScorer
+    cls = SCORERS[kind_spec(kind).scorer]
     return cls(path, batch_size=batch_size, cache_size=cache_size, quantize=quantize, num_threads=num_threads)
 
 

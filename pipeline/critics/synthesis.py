@@ -12,7 +12,7 @@ critic ever judges a stop, and the beam is asked without it.
 
 Every row also carries `progress_score` (ours): the same 10 and below-3 labels, and for suboptimal rows
 `pipeline.critics.oracle.progress_label`, from the steps the candidate costs on the way to the goal against the
-expert's action. `score` (the paper's labels) trains C_Q; `progress_score` trains `train_cq_progress`.
+expert's action. `score` (the paper's labels) trains C_Q; `progress_score` trains `train_critic@cq_progress`.
 """
 
 from __future__ import annotations
@@ -515,7 +515,7 @@ def synthesize(
 
 def copy_with_label(src_dir: str | Path, column: str, dst_dir: str | Path, splits=("train", "validation")) -> Path:
     """The critic data of `splits` from `src_dir` into `dst_dir`, with `column` (one of LABEL_COLUMNS) as `score`,
-    the column the critics' training reads: how `train_cq_progress` trains C_Q on `progress_score`."""
+    the column the critics' training reads: how `train_critic@cq_progress` trains C_Q on `progress_score`."""
     if column not in LABEL_COLUMNS:
         raise ValueError(f"label column must be one of {LABEL_COLUMNS}, got {column!r}")
     dst = Path(dst_dir)

@@ -123,7 +123,7 @@ def test_each_split_is_scored_alone(tmp_path_factory):
 
     t = trained_critics(tmp_path_factory)
     other = synthetic_frame(12, 7, "novel_tasks")
-    report = evaluate_critics(None, t["cq"], None, {"validation": t["val"], "novel_tasks": other})
+    report = evaluate_critics({"quality": t["cq"]}, {"validation": t["val"], "novel_tasks": other})
     for split, df in (("validation", t["val"]), ("novel_tasks", other)):
         alone = evaluate_regressor(load_critic(t["cq"], cache_size=0), df[df.feasible == 1])
         got = report["splits"][split]["cq"]

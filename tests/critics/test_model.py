@@ -31,7 +31,8 @@ def trained(tmp_path_factory):
 @pytest.fixture(scope="module")
 def report(trained):
     return evaluate_critics(
-        trained["cf"], trained["cq"], trained["dgap"], {"validation": trained["val"], "novel_scenes": trained["test"]}
+        {"feasibility": trained["cf"], "quality": trained["cq"], "dgap": trained["dgap"]},
+        {"validation": trained["val"], "novel_scenes": trained["test"]},
     )
 
 
@@ -283,10 +284,10 @@ def test_progress_critic_is_scored_against_its_own_labels(trained):
     # progress labels in the reverse order of the similarity ones: the C_Q trained on similarity must rank
     # them backwards, so a report that read `score` instead of `progress_score` would show a positive rho
     test = trained["test"].assign(progress_score=lambda d: 10.0 - d["score"])
-    report = evaluate_critics(None, trained["cq"], None, {"novel_scenes": test}, cq_progress_path=trained["cq"])
+    report = evaluate_critics({"quality": trained["cq"], "quality_progress": trained["cq"]}, {"novel_scenes": test})
     entry = report["splits"]["novel_scenes"]
     assert entry["cq_progress"]["n"] == int((test.feasible == 1).sum())
     assert entry["cq"]["spearman"] > 0.5 and entry["cq_progress"]["spearman"] < -0.5
     assert set(report["critics"]) == {"cq", "cq_progress"}
     with pytest.raises(ValueError, match="expected a quality critic"):
-        evaluate_critics(None, None, None, {"novel_scenes": test}, cq_progress_path=trained["cf"])
+        evaluate_critics({"quality_progress": trained["cf"]}, {"novel_scenes": test})

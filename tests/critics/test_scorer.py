@@ -167,13 +167,13 @@ def test_input_format_mismatch(trained, tmp_path):
     meta = json.loads((d / META_FILE).read_text())
     meta["input_format"] = "state-action-pair/compact-ids-v2"  # a checkpoint from before packing
     (d / META_FILE).write_text(json.dumps(meta))
-    with pytest.raises(RenderingMismatch, match=r"'state-action-pair/compact-ids-v2'.*`dvc repro train_cf`"):
+    with pytest.raises(RenderingMismatch, match=r"'state-action-pair/compact-ids-v2'.*`dvc repro train_critic@cf`"):
         load_critic(d)
     d = _copy(trained["cq"], tmp_path / "q")
     meta = json.loads((d / META_FILE).read_text())
     meta["input_format"] = "plain-v0"
     (d / META_FILE).write_text(json.dumps(meta))
-    with pytest.raises(RenderingMismatch, match=r"'plain-v0'.*`dvc repro train_cq`"):
+    with pytest.raises(RenderingMismatch, match=r"'plain-v0'.*`dvc repro train_critic@cq`"):
         load_critic(d)
 
 

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import yaml
 
+from pipeline import dvc_stages
+
 REPO = Path(__file__).resolve().parents[2]
 TINY = {
     "n_train": 4,
@@ -59,7 +61,7 @@ def downstream(stages: dict, start: str) -> set[str]:
 
 
 def test_only_the_test_side_reads_the_test_episodes():
-    stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+    stages = dvc_stages.load(REPO / "dvc.yaml")
     assert {"build_test_episodes"} | downstream(stages, "build_test_episodes") == TEST_SIDE
     tracking_episodes = {n for n, st in stages.items() for p in st.get("params", []) if str(p).startswith("episodes")}
     # only the test stage tracks the whole section (test_seed with it); build_episodes lists its keys

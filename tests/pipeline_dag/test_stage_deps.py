@@ -4,7 +4,9 @@ so an edit to any code a stage runs marks that stage stale."""
 import ast
 from pathlib import Path
 
-import yaml
+import pytest
+
+from pipeline import dvc_stages
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -54,7 +56,7 @@ def covered(f: Path, deps: list[str]) -> bool:
 
 
 def stages() -> dict:
-    return yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+    return dvc_stages.load(REPO / "dvc.yaml")
 
 
 def test_every_imported_module_is_a_dep_of_its_stage():
@@ -86,3 +88,20 @@ def test_covered_needs_the_file_or_a_folder_above_it():
     f = REPO / "pipeline/env/observation.py"
     assert covered(f, ["pipeline/env"]) and covered(f, ["pipeline/env/observation.py"])
     assert not covered(f, ["pipeline/envs", "pipeline/env/parser.py", "pipeline/tasks"])
+
+
+def test_the_stages_read_without_dvc_are_dvcs_own():
+    """pipeline.dvc_stages expands dvc.yaml's foreach as DVC does: the same names, commands, deps and outs."""
+    repo = pytest.importorskip("dvc.repo")
+    with repo.Repo(str(REPO)) as dvc:
+        theirs = {
+            s.addressing: (s.cmd, {str(d.def_path) for d in s.deps}, [str(o.def_path) for o in s.outs])
+            for s in dvc.index.stages
+        }
+    ours = {}
+    for name, st in stages().items():
+        deps = {d if isinstance(d, str) else next(iter(d)) for d in st.get("deps", [])}
+        outs = [o if isinstance(o, str) else next(iter(o)) for k in ("outs", "metrics", "plots") for o in st.get(k, [])]
+        ours[name] = (st["cmd"], deps | ({"params.yaml"} if st.get("params") else set()), outs)
+    assert list(ours) == list(theirs)
+    assert ours == theirs
