@@ -21,7 +21,7 @@ from pipeline.agents.base import (
     record_proposals,
     send_top,
 )
-from pipeline.agents.ddcg import DEFAULT_BETA, DEFAULT_TAU, Entry, GuidedAgent
+from pipeline.agents.ddcg import Entry, GuidedAgent
 from pipeline.env.goals import RELATIONS, Goal, Predicate
 from pipeline.planners.base import Candidate
 
@@ -88,7 +88,7 @@ class DGAPAgent(GuidedAgent):
 
     method = "dgap"
 
-    def __init__(self, planner, discriminator, *, threshold: float = DEFAULT_TAU, beta: float = DEFAULT_BETA, **kw):
+    def __init__(self, planner, discriminator, *, threshold: float, beta: float, **kw):
         if kw.get("fallback", "best_rejected") != "best_rejected":
             raise ValueError(f"DGAP's fallback is 'best_rejected', got {kw['fallback']!r} (the 'walk' is DDCG's)")
         super().__init__(planner, **kw)

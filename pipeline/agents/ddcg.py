@@ -67,8 +67,6 @@ from pipeline.planners.base import Candidate, PlannerContext
 from pipeline.text import short_action
 
 
-DEFAULT_TAU = 7.0  # C_Q's (and DGAP's) threshold where no tuned one is given; `tune` chooses the one used
-DEFAULT_BETA = 1.0  # Eq. 3's temperature, likewise
 FALLBACKS = ("best_rejected", "walk")
 
 
@@ -245,8 +243,8 @@ class DDCGAgent(GuidedAgent):
         feasibility=None,
         quality=None,
         *,
-        tau: float = DEFAULT_TAU,
-        beta: float = DEFAULT_BETA,
+        tau: float,  # C_Q's threshold and Eq. 3's temperature: chosen by `tune`, no default here
+        beta: float,
         use_cf: bool = True,
         use_cq: bool = True,
         feasibility_threshold: float = 0.5,

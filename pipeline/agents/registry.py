@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pipeline.agents.base import Agent
 from pipeline.agents.baselines import DGAPAgent, InnerMonologueAgent, MLDTAgent
-from pipeline.agents.ddcg import DEFAULT_BETA, DEFAULT_TAU, DDCGAgent
+from pipeline.agents.ddcg import DDCGAgent
 from pipeline.agents.lid import LIDAgent
 from pipeline.agents.lid_checked import LIDCheckedAgent
 from pipeline.agents.open_loop import ProgPromptAgent, TreePlannerAgent
@@ -89,8 +89,10 @@ def make_agent(
         )
     n = int(n_candidates or DEFAULT_N_CANDIDATES)
     timeout = timeout_s if timeout_s is not None else getattr(ev, "planner_timeout_s", None)
-    tau = DEFAULT_TAU if tau is None else float(tau)
-    beta = DEFAULT_BETA if beta is None else float(beta)
+    if (method == "dgap" or method.startswith("ddcg")) and (tau is None or beta is None):
+        raise ValueError(f"{method} needs tau and beta: `tune` chooses them (reports/tuning.json); none is assumed")
+    tau = None if tau is None else float(tau)
+    beta = None if beta is None else float(beta)
     budget = int(ev.candidate_budget)
     guided = dict(
         n_candidates=min(n, budget),

@@ -27,7 +27,6 @@ from prefect.futures import as_completed
 from prefect.task_runners import ProcessPoolTaskRunner, ThreadPoolTaskRunner
 from tqdm import tqdm
 
-from pipeline.agents.ddcg import DEFAULT_BETA, DEFAULT_TAU
 from pipeline.records import append_records, read_records, records_path, write_records
 from pipeline.tasks.episode import Episode
 
@@ -41,8 +40,8 @@ class EvalSpec:
     num_candidates: int
     critic_dirs: dict = field(default_factory=dict)  # feasibility / quality / dgap -> checkpoint dir
     evaluation: dict = field(default_factory=dict)  # EvaluationParams dump
-    tau: float = DEFAULT_TAU
-    beta: float = DEFAULT_BETA
+    tau: float | None = None  # tune's choice (reports/tuning.json); DDCG and DGAP refuse to run without it
+    beta: float | None = None
     dgap_threshold: float | None = None  # None: tau
     scoring: dict = field(default_factory=dict)  # CriticScoringParams dump (batching, int8, cache)
     torch_threads: int = 1
