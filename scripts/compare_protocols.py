@@ -11,7 +11,7 @@ splits are never read.
 Usage:
   python scripts/compare_protocols.py run --out DIR [--methods lid ddcg] [--episodes 50] [--budget 8]
       [--fallback walk] [--tuning reports/experiments/episode_end/tuning.json] [--no-restore]
-      [--program-writer models/program_writer]
+      [--program-writer models/program_writer] [--critic-dir quality=DIR]
       [--critics feasibility quality]  (those the methods use; none for lid, lid_checked, inner_monologue,
       mldt, ddcg_oracle)
   python scripts/compare_protocols.py compare --runs old=DIR new8=DIR2 --out reports/experiments/episode_end
@@ -47,10 +47,16 @@ def run(args) -> None:
         ev = params.evaluation.model_copy(update=changes)
         params = params.model_copy(update={"evaluation": ev})
     tuning = json.loads(Path(args.tuning).read_text())
+    dirs = critic_dirs(tune=True) if args.critics is None else critic_dirs(args.critics)
+    for item in args.critic_dir:  # another checkpoint for a critic, e.g. one trained by scripts/critic_sweep.py --keep
+        name, sep, path = item.partition("=")
+        if not sep or name not in dirs:
+            raise SystemExit(f"--critic-dir {item!r}: expected NAME=DIR with NAME one of {sorted(dirs)}")
+        dirs[name] = path
     spec = make_spec(
         params,
         "models/planner",
-        critic_dirs(tune=True) if args.critics is None else critic_dirs(args.critics),
+        dirs,
         tuning["tau"],
         tuning["beta"],
         tuning.get("dgap_threshold"),
@@ -237,6 +243,7 @@ def main() -> None:
     r.add_argument("--critics", nargs="*", default=None, help="those to load (default: tune's)")
     r.add_argument("--program-writer", default="models/program_writer", help="ProgPrompt's and Tree-Planner's")
     r.add_argument("--no-restore", action="store_true", help="Tree-Planner's backtracking without restoring")
+    r.add_argument("--critic-dir", nargs="*", default=[], help="NAME=DIR: that critic's checkpoint from DIR")
     c = sub.add_parser("compare")
     c.add_argument("--runs", nargs="+", required=True, help="name=records_dir, the reference first")
     c.add_argument("--out", required=True)

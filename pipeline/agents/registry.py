@@ -89,8 +89,12 @@ def make_agent(
         )
     n = int(n_candidates or DEFAULT_N_CANDIDATES)
     timeout = timeout_s if timeout_s is not None else getattr(ev, "planner_timeout_s", None)
-    if (method == "dgap" or method.startswith("ddcg")) and (tau is None or beta is None):
-        raise ValueError(f"{method} needs tau and beta: `tune` chooses them (reports/tuning.json); none is assumed")
+    threshold = dgap_threshold if method == "dgap" and dgap_threshold is not None else tau
+    if (method == "dgap" or method.startswith("ddcg")) and (threshold is None or beta is None):
+        raise ValueError(
+            f"{method} needs {'a threshold (dgap_threshold or tau)' if method == 'dgap' else 'tau'} and beta: "
+            "`tune` chooses them (reports/tuning.json); none is assumed"
+        )
     tau = None if tau is None else float(tau)
     beta = None if beta is None else float(beta)
     budget = int(ev.candidate_budget)

@@ -70,7 +70,7 @@ def test_dgap_rejects_with_one_undifferentiated_feedback(episode):
         table={(): [(detour, -0.1), (PUTIN, -0.2)]}, on_feedback=lambda ctx: None if ctx.history else [(EXPERT[0], 0.0)]
     )
     dgap = TableQuality({short(detour): 4.0, short(PUTIN): 2.0}, default=9.0)
-    agent = make_agent("dgap", planner, {"dgap": dgap}, ev_params(), dgap_threshold=6.0, n_candidates=2)
+    agent = make_agent("dgap", planner, {"dgap": dgap}, ev_params(), dgap_threshold=6.0, beta=1.0, n_candidates=2)
     rec = rollout(episode, agent, max_steps=70, seed=0)
     assert rec.step_records[0].feedback == [
         "low score (4.0 < 6): walk bathroom(1)",

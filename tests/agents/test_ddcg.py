@@ -23,7 +23,9 @@ def episode(apartment1):
 
 def _agent(method, planner, env, params=None, quality=None, **kw):
     critics = {"feasibility": TruthFeasibility(env), "quality": quality or TableQuality(default=8.0)}
-    return make_agent(method, planner, critics, params or ev_params(), **{"tau": 5.0, "n_candidates": 1, **kw}), critics
+    return make_agent(
+        method, planner, critics, params or ev_params(), **{"tau": 5.0, "beta": 1.0, "n_candidates": 1, **kw}
+    ), critics
 
 
 def _sent(rec):
@@ -182,12 +184,14 @@ def test_the_walk_fallback_is_idle_when_cf_passes_no_walk(episode):
 
 
 def test_dgap_keeps_best_rejected_whatever_ddcgs_fallback(episode):
-    agent = make_agent("dgap", ScriptedPlanner(), {"dgap": TableQuality()}, ev_params(fallback="walk"))
+    agent = make_agent(
+        "dgap", ScriptedPlanner(), {"dgap": TableQuality()}, ev_params(fallback="walk"), tau=7.0, beta=1.0
+    )
     assert agent.fallback == "best_rejected"
     from pipeline.agents.baselines import DGAPAgent
 
     with pytest.raises(ValueError, match="DGAP's fallback"):
-        DGAPAgent(ScriptedPlanner(), TableQuality(), fallback="walk")
+        DGAPAgent(ScriptedPlanner(), TableQuality(), threshold=7.0, beta=1.0, fallback="walk")
 
 
 # -- Eq. 3 ------------------------------------------------------------------------------------
@@ -238,7 +242,7 @@ def test_eq3_sampling_follows_the_reweighted_distribution():
     from pipeline.agents.base import ProposalRecord
     from pipeline.planners.base import Candidate
 
-    agent = DDCGAgent(ScriptedPlanner(), object(), object(), beta=1.0, selection="sample")
+    agent = DDCGAgent(ScriptedPlanner(), object(), object(), tau=7.0, beta=1.0, selection="sample")
     agent.rng = np.random.default_rng(0)
     entries = [
         Entry("a", Candidate("a", None), ProposalRecord(0, "a", None, 0.0), math.log(0.5), 0, quality=0.0),
@@ -260,10 +264,13 @@ def test_duplicate_texts_of_one_action_pool_their_probability(episode):
 
 def test_make_agent_requires_the_critics_a_method_uses():
     with pytest.raises(ValueError, match="feasibility"):
-        make_agent("ddcg", ScriptedPlanner(), {"quality": TableQuality()}, ev_params())
+        make_agent("ddcg", ScriptedPlanner(), {"quality": TableQuality()}, ev_params(), tau=7.0, beta=1.0)
     with pytest.raises(ValueError, match="quality"):
-        make_agent("ddcg_no_cf", ScriptedPlanner(), {}, ev_params())
-    assert make_agent("ddcg_no_cq", ScriptedPlanner(), {"feasibility": object()}, ev_params()).method == "ddcg_no_cq"
+        make_agent("ddcg_no_cf", ScriptedPlanner(), {}, ev_params(), tau=7.0, beta=1.0)
+    assert (
+        make_agent("ddcg_no_cq", ScriptedPlanner(), {"feasibility": object()}, ev_params(), tau=7.0, beta=1.0).method
+        == "ddcg_no_cq"
+    )
     with pytest.raises(ValueError, match="unknown method"):
         make_agent("gpt5", ScriptedPlanner(), {}, ev_params())
 
@@ -273,10 +280,17 @@ def test_ddcg_cq_progress_is_ddcg_with_the_progress_trained_cq(episode):
     env = VirtualHomeEnv()
     progress = TableQuality(default=9.0)
     critics = {"feasibility": TruthFeasibility(env), "quality": TableQuality(default=0.0), "quality_progress": progress}
-    agent = make_agent("ddcg_cq_progress", ScriptedPlanner(), critics, ev_params(), tau=7.0)
+    agent = make_agent("ddcg_cq_progress", ScriptedPlanner(), critics, ev_params(), tau=7.0, beta=1.0)
     assert isinstance(agent, DDCGAgent) and agent.method == "ddcg_cq_progress" and agent.cq is progress
     rec = rollout(episode, agent, max_steps=20, seed=0, env=env)
     assert rec.success and rec.method == "ddcg_cq_progress" and progress.calls == len(EXPERT)
     assert critics["quality"].calls == 0
     with pytest.raises(ValueError, match="quality_progress"):
-        make_agent("ddcg_cq_progress", ScriptedPlanner(), {"feasibility": TruthFeasibility(env)}, ev_params())
+        make_agent(
+            "ddcg_cq_progress",
+            ScriptedPlanner(),
+            {"feasibility": TruthFeasibility(env)},
+            ev_params(),
+            tau=7.0,
+            beta=1.0,
+        )

@@ -43,7 +43,7 @@ class DistractedPlanner:
 
 @pytest.mark.parametrize("episode", [kitchen_episode(1, "oracle-1"), kitchen_episode(2, "oracle-2", into="table")])
 def test_ddcg_with_oracle_critics_sends_only_feasible_actions_and_solves_the_episode(episode):
-    agent = make_agent("ddcg_oracle", DistractedPlanner(episode), {}, ev_params(), tau=7.0, n_candidates=4)
+    agent = make_agent("ddcg_oracle", DistractedPlanner(episode), {}, ev_params(), tau=7.0, beta=1.0, n_candidates=4)
     assert isinstance(agent, OracleDDCGAgent) and agent.method == "ddcg_oracle"
     rec = rollout(episode, agent, max_steps=30, seed=0)
     assert rec.method == "ddcg_oracle" and rec.success and rec.stop_reason == "goal"
@@ -83,8 +83,12 @@ def test_each_decomposition_row_uses_exactly_one_oracle_critic():
     episode = kitchen_episode(1, "split-1")
     learned_cf, learned_cq = AllFeasible(), FlatQuality()
     critics = {"feasibility": learned_cf, "quality": learned_cq}
-    cf_row = make_agent("ddcg_oracle_cf", DistractedPlanner(episode), critics, ev_params(), tau=7.0, n_candidates=4)
-    cq_row = make_agent("ddcg_oracle_cq", DistractedPlanner(episode), critics, ev_params(), tau=7.0, n_candidates=4)
+    cf_row = make_agent(
+        "ddcg_oracle_cf", DistractedPlanner(episode), critics, ev_params(), tau=7.0, beta=1.0, n_candidates=4
+    )
+    cq_row = make_agent(
+        "ddcg_oracle_cq", DistractedPlanner(episode), critics, ev_params(), tau=7.0, beta=1.0, n_candidates=4
+    )
     assert cf_row.cf is cf_row.oracle and cf_row.cq is learned_cq and cf_row.method == "ddcg_oracle_cf"
     assert cq_row.cf is learned_cf and cq_row.cq is cq_row.oracle and cq_row.method == "ddcg_oracle_cq"
 
@@ -104,4 +108,4 @@ def test_a_decomposition_row_needs_its_learned_critic(method, missing):
     critics = {"feasibility": AllFeasible(), "quality": FlatQuality()}
     del critics[missing]
     with pytest.raises(ValueError, match=f"needs critics\\[{missing!r}\\]"):
-        make_agent(method, DistractedPlanner(kitchen_episode(1, "x")), critics, ev_params())
+        make_agent(method, DistractedPlanner(kitchen_episode(1, "x")), critics, ev_params(), tau=7.0, beta=1.0)

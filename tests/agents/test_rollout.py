@@ -96,7 +96,7 @@ def test_a_critic_bug_is_recorded_as_an_agent_error_not_a_crash(episode):
         def p_feasible(self, texts):
             raise ValueError("model file is corrupt")
 
-    agent = DDCGAgent(ScriptedPlanner(), Broken(), TableQuality(), n_candidates=1)
+    agent = DDCGAgent(ScriptedPlanner(), Broken(), TableQuality(), tau=7.0, beta=1.0, n_candidates=1)
     rec = rollout(episode, agent, max_steps=3, seed=0)
     assert rec.agent_errors == 3 and rec.stop_reason == "step_limit"
     assert "corrupt" in rec.step_records[0].reason

@@ -34,6 +34,7 @@ def spec(tmp_path_factory):
         # C_F's bar near 0: the tiny C_F is not calibrated either, and the episodes should take steps
         section("evaluation", max_steps=6, steps_per_expert_step=None, feasibility_threshold=0.01).model_dump(),
         tau=0.0,  # the tiny C_Q's scores are not calibrated: let it pass, the point is that it is called
+        beta=1.0,
         scoring=section("critics.scoring", num_threads=None).model_dump(),
     )
 

@@ -23,7 +23,7 @@ def strip_times(rec: dict) -> dict:
 
 
 EVALUATION = section("evaluation", max_steps=20).model_dump()  # every key: the schema has no defaults
-SPEC = EvalSpec({}, "unused", 2, {}, EVALUATION)
+SPEC = EvalSpec({}, "unused", 2, {}, EVALUATION, tau=7.0, beta=1.0)
 
 
 def test_records_resume_and_determinism(tmp_path, episodes, fake_components):
@@ -185,7 +185,9 @@ def test_step_limit_grows_with_the_expert_plan(tmp_path, episodes, fake_componen
     assert ev.step_limit(10) == 20 and ev.step_limit(14) == 21 and ev.step_limit(30) == 45
     assert section("evaluation", max_steps=20, steps_per_expert_step=None).step_limit(30) == 20
     expert_len = len(runner.Episode.from_row(episodes["test"][0]).expert_plan)
-    spec = EvalSpec({}, "unused", 2, {}, {**EVALUATION, "max_steps": 1, "steps_per_expert_step": 2.0})
+    spec = EvalSpec(
+        {}, "unused", 2, {}, {**EVALUATION, "max_steps": 1, "steps_per_expert_step": 2.0}, tau=7.0, beta=1.0
+    )
     recs = read_records(
         run_jobs([("lid", "test")], episodes, spec, tmp_path, task_runner="sequential")[("lid", "test")]
     )

@@ -48,6 +48,8 @@ def test_cq_percentiles_come_from_the_feasible_candidates_only():
 def test_a_candidate_exactly_at_tau_passes_and_one_just_below_is_rejected(apartment1, score, verdict):
     env = VirtualHomeEnv()
     critics = {"feasibility": TruthFeasibility(env), "quality": TableQuality({short(EXPERT[0]): score}, default=1.0)}
-    agent = make_agent("ddcg", ScriptedPlanner(), critics, ev_params(candidate_budget=1), tau=6.0, n_candidates=1)
+    agent = make_agent(
+        "ddcg", ScriptedPlanner(), critics, ev_params(candidate_budget=1), tau=6.0, beta=1.0, n_candidates=1
+    )
     first = rollout(make_episode(apartment1), agent, max_steps=1, seed=0, env=env).step_records[0]
     assert first.proposals[0].verdict == verdict
