@@ -59,13 +59,18 @@ def outcomes(episodes, per_state: int = 6) -> list:
     return out
 
 
-def test_the_same_steps_and_states_as_the_simulator_s_own_code(episodes):
-    fast = outcomes(episodes)
+def fast_and_slow(run, *args) -> tuple:
+    """run(*args) with the fast paths, then with the simulator's own code."""
+    fast = run(*args)
     fast_simulator.uninstall()
     try:
-        slow = outcomes(episodes)
+        return fast, run(*args)
     finally:
         fast_simulator.install()
+
+
+def test_the_same_steps_and_states_as_the_simulator_s_own_code(episodes):
+    fast, slow = fast_and_slow(outcomes, episodes)
     assert len(fast) == len(slow) > 300
     assert sum(r.executed for r, _, _ in slow) > 100  # walks, grabs and opens that change the state
     for (rf, sf, gf), (rs, ss, gs) in zip(fast, slow):
@@ -89,13 +94,7 @@ def walks_from_the_raw_graph(scene) -> list:
 
 
 def test_walks_delete_the_base_graph_s_edges_into_the_character_as_the_simulator_does(scenes_dir):
-    scene = scenes_dir / "TrimmedTestScene1_graph.json"
-    fast = walks_from_the_raw_graph(scene)
-    fast_simulator.uninstall()
-    try:
-        slow = walks_from_the_raw_graph(scene)
-    finally:
-        fast_simulator.install()
+    fast, slow = fast_and_slow(walks_from_the_raw_graph, scenes_dir / "TrimmedTestScene1_graph.json")
     assert sum(r.executed for r, _ in slow) >= 4
     assert any(removed for _, (removed, *_) in slow)
     assert fast == slow
