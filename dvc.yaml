@@ -293,7 +293,8 @@ stages:
       - *records
       - &critic_base pipeline/critics/base.py
       - &metric_modules pipeline/critics/metric_modules.py
-      - &critic_model pipeline/critics/model.py
+      - &critic_encoding pipeline/critics/encoding.py
+      - &critic_network pipeline/critics/network.py
       - &layer_cache pipeline/critics/layer_cache.py
       - &scorer pipeline/critics/scorer.py
       - &oracle pipeline/critics/oracle.py
@@ -339,7 +340,8 @@ stages:
       - *records
       - *critic_base
       - *metric_modules
-      - *critic_model
+      - *critic_encoding
+      - *critic_network
       - *layer_cache
       - *scorer
       - *oracle

@@ -170,7 +170,7 @@ class CriticTrainParams(Section):
     max_val_rows: int | None = Field(ge=10)  # validation rows used to choose the checkpoint (None: all)
     evals_per_epoch: int = Field(ge=1)  # validation passes per epoch; the best one's weights are kept
     # "verb" (C_F): where a candidate verb has fewer feasible than infeasible rows, its feasible rows are
-    # weighted up to the same total (critics.model.row_weights)
+    # weighted up to the same total (critics.training.row_weights)
     class_balance: Literal["none", "verb"]
     # ours, beyond the paper's MSE: weight of a pairwise ranking term over each state's rows (regression
     # critics only; 0 = the paper's loss)

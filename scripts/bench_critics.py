@@ -1,6 +1,6 @@
 """Critic speed on this machine -> reports/critic_speed.json (not part of `dvc repro`).
 
-Encoding (always): the packed encoding (`pipeline.critics.model.encode`) against the pair encoding it
+Encoding (always): the packed encoding (`pipeline.critics.encoding.encode`) against the pair encoding it
 replaced (one [CLS] state [SEP] candidate [SEP] row per candidate, kept here only for this comparison), on
 one freshly initialised critic (untrained head): training rows/s (forward + backward of one batch) and cold
 scoring candidates/s at `--per-state` candidates per state, one call per state and in bulk, fp32 and int8.
@@ -120,7 +120,7 @@ def _pair_inputs(tokenizer, texts: list[str], max_length: int):
     """The replaced encoding: (state, candidate) pairs, the state truncated, the candidate's tokens pooled."""
     import torch
 
-    from pipeline.critics.model import split_state_action
+    from pipeline.critics.encoding import split_state_action
 
     states, actions = zip(*(split_state_action(t) for t in texts))
     enc = tokenizer(
@@ -162,7 +162,7 @@ def _bench_rows(args):
     """(critic rows, where they came from)."""
     import pandas as pd
 
-    from pipeline.critics.model import load_critic_data
+    from pipeline.critics.training import load_critic_data
 
     if args.data:
         return load_critic_data(args.data, "critic data"), args.data
@@ -206,7 +206,8 @@ def _fresh_critic(args, out_dir: Path):
     import torch
 
     from pipeline.config import CriticTrainParams
-    from pipeline.critics.model import ARCHITECTURE, INPUT_FORMAT, META_FILE, load_backbone
+    from pipeline.critics.encoding import INPUT_FORMAT
+    from pipeline.critics.network import ARCHITECTURE, META_FILE, load_backbone
     from pipeline.text import CRITIC_RENDERING_VERSION
 
     torch.manual_seed(args.seed)
@@ -267,8 +268,9 @@ def bench_encoding(args, df, source: str) -> dict:
 
     import torch
 
-    from pipeline.critics.model import collate_packs, encode, labels_for
+    from pipeline.critics.encoding import collate_packs, encode
     from pipeline.critics.scorer import load_critic, quantize_dynamic_int8
+    from pipeline.critics.training import labels_for
     from pipeline.text import ACTION_SEP
 
     res: dict = {
@@ -417,7 +419,7 @@ def main(argv=None) -> int:
         report["encoding"] = bench_encoding(args, rows, source)
         report["encoding"]["bench_seconds"] = round(time.perf_counter() - t0, 1)
     if paths:
-        from pipeline.critics.model import load_critic_data
+        from pipeline.critics.training import load_critic_data
 
         df = load_critic_data(args.data, "held-out critic data")
         df = df.sample(n=min(args.rows, len(df)), random_state=args.seed).reset_index(drop=True)

@@ -28,7 +28,7 @@ DATA = Path("data/critic_data")
 def run(label: str, kind: str, overrides: list[str], data: Path = DATA, keep: Path | None = None) -> dict:
     from pipeline.config import load_params
     from pipeline.critics.evaluation import evaluate_feasibility, evaluate_regressor
-    from pipeline.critics.model import load_critic_data, train_critic
+    from pipeline.critics.training import load_critic_data, train_critic
     from pipeline.critics.scorer import load_critic_from_params
 
     p = load_params("params.yaml")

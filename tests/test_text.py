@@ -2,7 +2,7 @@
 
 from pipeline.env.observation import ObjectView, Observation
 from pipeline.text import candidate_now, candidate_text, render_critic_input, render_state
-from pipeline.critics.model import split_state_action
+from pipeline.critics.encoding import split_state_action
 
 OBS = Observation(
     room=("kitchen", 11),

@@ -1,9 +1,10 @@
 """A critic's identity, in one place (`CRITICS`), and what agents need from a trained critic: batched scores.
 
 Every consumer reads `CRITICS`: the training stage (stages/train_critic.py, one `train_critic@<short>` stage per
-entry in dvc.yaml's foreach), the model's loss, rows and label scaling (`pipeline.critics.model`), the scorer
-(`pipeline.critics.scorer`), the held-out metrics (`pipeline.critics.evaluation`), the stages that load the
-critics (tune, evaluate, evaluate_critics) and the agents (`pipeline.agents.registry`).
+entry in dvc.yaml's foreach), the model's loss (`pipeline.critics.network`), its rows and label scaling
+(`pipeline.critics.training`), the scorer (`pipeline.critics.scorer`), the held-out metrics
+(`pipeline.critics.evaluation`), the stages that load the critics (tune, evaluate, evaluate_critics) and the
+agents (`pipeline.agents.registry`).
 tests/critics/test_registry.py checks that dvc.yaml and these consumers agree with it.
 """
 

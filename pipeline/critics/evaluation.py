@@ -30,7 +30,7 @@ import pandas as pd
 
 from pipeline.critics.base import CRITICS, CriticSpec, kind_spec
 from pipeline.critics.metric_modules import feasibility_metrics, load_metric, regression_metrics
-from pipeline.critics.model import check_frame
+from pipeline.critics.training import check_frame
 from pipeline.critics.scorer import load_critic
 from pipeline.stop import DONE
 from pipeline.text import ACTION_SEP, NOW_SEP, observed_goal_holds

@@ -80,7 +80,7 @@ def train_critic_flow(
 ) -> dict:
     """One critic of kind `kind` into `out_dir`, its dvclive training curves into `curves_dir` (the stage's
     plots), both written atomically."""
-    from pipeline.critics.model import load_critic_data, train_critic
+    from pipeline.critics.training import load_critic_data, train_critic
 
     train = load_critic_data(Path(data_dir) / "train.parquet")
     val = load_critic_data(Path(data_dir) / "validation.parquet")
@@ -99,7 +99,7 @@ def evaluate_critics_flow(
     `quantize` is on); with int8, the fp32 metrics beside them under "fp32"."""
     from pipeline.critics import scorer
     from pipeline.critics.evaluation import evaluate_critics
-    from pipeline.critics.model import load_critic_data
+    from pipeline.critics.training import load_critic_data
 
     files = {s: Path(d) / f"{s}.parquet" for d in data_dirs for s in SPLITS if (Path(d) / f"{s}.parquet").exists()}
     data = {s: load_critic_data(files[s]) for s in SPLITS if s != "train" and s in files}

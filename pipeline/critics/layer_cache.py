@@ -51,7 +51,7 @@ def run_blocks(encoder, hidden: torch.Tensor, additive_mask: torch.Tensor, start
 
 def lower_states(model, batch: dict, frozen_layers: int) -> torch.Tensor:
     """[packs, width, hidden]: the output of the first `frozen_layers` blocks for a collated batch of packs."""
-    from pipeline.critics.model import packed_attention_mask
+    from pipeline.critics.encoding import packed_attention_mask
 
     encoder = model.encoder
     extra = {"token_type_ids": batch["token_type_ids"]} if model.use_token_types else {}
@@ -65,7 +65,7 @@ def lower_states(model, batch: dict, frozen_layers: int) -> torch.Tensor:
 def with_lower_states(model, examples: list[dict], frozen_layers: int, pad_token_id: int, batch_packs: int = 16):
     """Each example (a pack: `PACK_KEYS`, labels, ...) gains `lower_states` [its length, hidden], computed in
     eval mode without gradients, packs of similar length together (less padding)."""
-    from pipeline.critics.model import collate_packs
+    from pipeline.critics.encoding import collate_packs
 
     was_training = model.training
     model.eval()

@@ -3,7 +3,7 @@ optional dynamic int8 quantisation, and clear errors for missing, corrupt or mis
 
     cf = load_critic("models/cf")     # -> FeasibilityScorer (p_feasible), a FeasibilityCritic
     cq = load_critic("models/cq")     # -> QualityScorer (score), a QualityCritic; also DGAP (models/dgap)
-    cf.p_feasible(texts); cq.score(texts)   # uncached texts sharing a state are packed (model.encode);
+    cf.p_feasible(texts); cq.score(texts)   # uncached texts sharing a state are packed (encoding.encode);
                                             # one forward pass per `batch_size` candidates
 """
 
@@ -16,17 +16,14 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.critics.base import kind_spec, kinds
-from pipeline.critics.model import (
-    ARCHITECTURE,
-    HEAD_FILE,
+from pipeline.critics.encoding import (  # first: it sets OMP_WAIT_POLICY before torch loads
     INPUT_FORMAT,
     MAX_PACK_CANDIDATES,
-    META_FILE,  # also sets
-    CandidatePooledCritic,
     check_positions,
     collate_packs,
     encode,
-)  # OMP_WAIT_POLICY=PASSIVE
+)
+from pipeline.critics.network import ARCHITECTURE, HEAD_FILE, META_FILE, CandidatePooledCritic
 from pipeline.text import CRITIC_RENDERING_VERSION, RenderingMismatch, check_rendering
 
 WEIGHT_FILES = ("model.safetensors", "pytorch_model.bin")

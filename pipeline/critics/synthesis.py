@@ -31,7 +31,7 @@ from pipeline.env.environment import VirtualHomeEnv
 from pipeline.env.observation import Observation
 from pipeline.critics.oracle import expert_action_or_none, progress_label, steps_to_goal
 from pipeline.tasks.episode import Episode
-from pipeline.tasks.replay import expert_steps
+from pipeline.tasks.replay import ExpertStep, expert_steps
 from pipeline.env.parser import ActionParseError, parse_action
 from pipeline.io import read_parquet, write_parquet
 from pipeline.text import render_critic_input, short_action
@@ -358,6 +358,202 @@ def undo_candidates(
     return out
 
 
+@dataclass
+class ExpertState:
+    """An expert state that gets rows; `expert_steps_at`: the expert's steps_to_goal by the `done` leading there."""
+
+    step: ExpertStep
+    split: str
+    classes: set[str]
+    expert_steps_at: dict = field(default_factory=dict)
+
+
+def choose_states(episodes: list[Episode], max_states: int | None, rng: random.Random) -> set[tuple[str, int]]:
+    """The (episode id, step) states that get rows: every expert state, or a seeded sample of `max_states`."""
+    states = [(ep.episode_id, i) for ep in episodes for i in range(len(ep.expert_plan))]
+    if max_states is not None and len(states) > max_states:
+        return set(rng.sample(states, max_states))
+    return set(states)
+
+
+def critic_row(
+    state: ExpertState,
+    text_action: str,
+    feasible: int,
+    score: float,
+    kind: str,
+    perturbation: str,
+    observation: Observation | None = None,
+    action: Action | None = None,
+    done: tuple[str, ...] = (),
+    progress_score: float | None = None,
+) -> dict:
+    """A row of `COLUMNS`, judged in `observation` (default: the state's) after `done`; progress_score None: score."""
+    step = state.step
+    obs = step.observation if observation is None else observation
+    return {
+        "text": render_critic_input(
+            step.episode.goal_text, obs, [*step.history, *done], text_action, state.classes, action
+        ),
+        "feasible": feasible,
+        "score": float(score),
+        "progress_score": float(score if progress_score is None else progress_score),
+        "kind": kind,
+        "perturbation": perturbation,
+        "episode_id": step.episode.episode_id,
+        "split": state.split,
+        "action": text_action,
+    }
+
+
+def progress_of(state: ExpertState, candidate: Action | None, done: tuple[str, ...] = ()) -> float:
+    """progress_label of a feasible candidate at the state after `done` (executed from this one)."""
+    env, ep = state.step.env, state.step.episode
+    snap = env.state
+    try:
+        for line in done:
+            env.step(line)
+        exp = state.step.action if not done else expert_action_or_none(ep, env)
+        if done not in state.expert_steps_at:
+            state.expert_steps_at[done] = steps_to_goal(ep, env, exp)
+        return progress_label(ep, env, candidate, exp, state.expert_steps_at[done])
+    finally:
+        env.restore(snap)
+
+
+def undo_rows(state: ExpertState) -> tuple[list[dict], set[Action]]:
+    """Suboptimal rows at the band's floor for taking back what was just put (`undo_candidates`), and their actions."""
+    step = state.step
+    rest = [parse_action(line) for line in step.episode.expert_plan[step.t :]]
+    undo = [u for u in undo_candidates(step.env, step.observation, step.history, rest) if u[1] != step.action]
+    rows = [
+        critic_row(
+            state,
+            short_action(a),
+            1,
+            UNDO_SCORE,
+            "suboptimal",
+            pert,
+            observation=judged_obs,
+            action=a,
+            done=done,
+            progress_score=progress_of(state, a, done),
+        )
+        for pert, a, judged_obs, done in undo
+    ]
+    return rows, {a for _, a, _, _ in undo}
+
+
+def expert_row(state: ExpertState) -> dict:
+    """The expert's action at this state, score 10."""
+    expert = state.step.action
+    return critic_row(state, short_action(expert), 1, 10.0, "expert", "", action=expert)
+
+
+def hard_negative_rows(state: ExpertState, rng: random.Random, limit: int, stats: SynthesisStats) -> list[dict]:
+    """Up to `limit` simulator-rejected perturbations: syntax errors score 0, precondition violations 1 to 2."""
+    step = state.step
+    negatives = hard_negatives(step.env, step.observation, step.action, rng, limit, stats)
+    return [
+        critic_row(
+            state,
+            text,
+            0,
+            0.0 if kind in ("malformed", "unknown_id") else 1.0 + rng.random(),
+            "hard_negative",
+            kind,
+            judged_obs,
+            done=done,
+        )
+        for kind, text, judged_obs, done in negatives
+    ]
+
+
+def beam_pool(
+    state: ExpertState, planner, beam_candidates: int, skip: set[Action], stats: SynthesisStats
+) -> list[tuple[str, Action]]:
+    """The planner's feasible beam candidates other than the expert's action and `skip`, counted in `stats`."""
+    from pipeline.planners.base import PlannerContext
+
+    if planner is None or beam_candidates <= 0:
+        return []
+    step, ep = state.step, state.step.episode
+    ctx = PlannerContext(ep.goal, ep.goal_text, step.observation, step.history, [], state.classes, allow_stop=False)
+    pool = []
+    for c in planner.propose(ctx, beam_candidates):
+        stats.beam_candidates += 1
+        if c.action is None:
+            stats.beam_unparsable += 1
+            continue
+        if c.action == step.action:
+            stats.beam_equal_expert += 1
+            continue
+        if c.action in skip:
+            continue
+        if not step.env.is_feasible(c.action):
+            stats.beam_infeasible += 1
+            continue
+        pool.append(("beam", c.action))
+    return pool
+
+
+def suboptimal_pool(
+    state: ExpertState, pool: list[tuple[str, Action]], skip: set[Action], rng: random.Random, limit: int
+) -> list[tuple[str, Action]]:
+    """`pool` (beam candidates) topped up with other feasible actions in a random order, at most `limit` in all."""
+    env, obs, expert = state.step.env, state.step.observation, state.step.action
+    pool = list(pool)
+    others = [a for a in other_actions(env, obs) if a != expert and a not in skip]
+    rng.shuffle(others)
+    for a in others:
+        if len(pool) >= limit:
+            break
+        if all(a != b for _, b in pool) and env.is_feasible(a):
+            pool.append(("other_feasible", a))
+    return pool[:limit]
+
+
+def similarity_rows(state: ExpertState, pool: list[tuple[str, Action]], similarity: SentenceSimilarity) -> list[dict]:
+    """Suboptimal rows scored by the sentence similarity of each pool action to the expert's."""
+    if not pool:
+        return []
+    sims = similarity(natural(state.step.action), [natural(a) for _, a in pool])
+    return [
+        critic_row(
+            state,
+            short_action(a),
+            1,
+            similarity_score(float(sim)),
+            "suboptimal",
+            src,
+            action=a,
+            progress_score=progress_of(state, a),
+        )
+        for (src, a), sim in zip(pool, sims)
+    ]
+
+
+def state_rows(
+    state: ExpertState,
+    planner,
+    rng: random.Random,
+    similarity: SentenceSimilarity,
+    stats: SynthesisStats,
+    *,
+    negatives_per_state: int,
+    suboptimal_per_state: int,
+    beam_candidates: int,
+) -> list[dict]:
+    """Every row of one state, in order: undo, expert, hard negatives, then the similarity-scored suboptimal ones."""
+    rows, undone = undo_rows(state)  # undone actions are not scored again by similarity
+    rows.append(expert_row(state))
+    rows += hard_negative_rows(state, rng, negatives_per_state, stats)
+    pool = beam_pool(state, planner, beam_candidates, undone, stats)
+    rows += similarity_rows(state, suboptimal_pool(state, pool, undone, rng, suboptimal_per_state), similarity)
+    stats.rows_by_kind.update(row["kind"] for row in rows)
+    return rows
+
+
 def synthesize(
     episodes: list[Episode],
     split: str,
@@ -377,18 +573,12 @@ def synthesize(
 
     `progress_score` is each suboptimal row's `progress_label` against the expert's action at the state it is judged
     in (in a branch: the expert's next action there); expert and hard negative rows keep their `score`."""
-    from pipeline.planners.base import PlannerContext
-
     rng = random.Random(f"{seed}-{split}")
     similarity = similarity or SentenceSimilarity()
     stats = SynthesisStats()
     rows = []
     env = VirtualHomeEnv()
-    states = [(ep.episode_id, i) for ep in episodes for i in range(len(ep.expert_plan))]
-    if max_states is not None and len(states) > max_states:
-        wanted = set(rng.sample(states, max_states))
-    else:
-        wanted = set(states)
+    wanted = choose_states(episodes, max_states, rng)
     bar = tqdm(total=len(wanted), desc=f"synthesize {split}", disable=not progress, mininterval=2)
     for ep in episodes:
         if not any((ep.episode_id, i) in wanted for i in range(len(ep.expert_plan))):
@@ -399,116 +589,16 @@ def synthesize(
                 continue
             bar.update(1)
             stats.states += 1
-            obs, hist, expert = step.observation, step.history, step.action
-
-            def row(
-                text_action: str,
-                feasible: int,
-                score: float,
-                kind: str,
-                pert: str,
-                obs_=obs,
-                action=None,
-                done=(),
-                progress_score: float | None = None,
-            ):
-                """progress_score: None where it is the paper's label too (expert and hard negative rows)."""
-                rows.append(
-                    {
-                        "text": render_critic_input(ep.goal_text, obs_, [*hist, *done], text_action, classes, action),
-                        "feasible": feasible,
-                        "score": float(score),
-                        "progress_score": float(score if progress_score is None else progress_score),
-                        "kind": kind,
-                        "perturbation": pert,
-                        "episode_id": ep.episode_id,
-                        "split": split,
-                        "action": text_action,
-                    }
-                )
-                stats.rows_by_kind[kind] += 1
-
-            expert_steps_at: dict = {}  # steps_to_goal of the expert's action, by the `done` actions that lead there
-
-            def progress_of(candidate: Action | None, done=()) -> float:
-                """progress_label of a feasible candidate at the state after `done` (executed from this one)."""
-                snap = env.state
-                try:
-                    for line in done:
-                        env.step(line)
-                    exp = expert if not done else expert_action_or_none(ep, env)
-                    if done not in expert_steps_at:
-                        expert_steps_at[done] = steps_to_goal(ep, env, exp)
-                    return progress_label(ep, env, candidate, exp, expert_steps_at[done])
-                finally:
-                    env.restore(snap)
-
-            pool: list[
-                tuple[str, Action]
-            ] = []  # suboptimal candidates: beam candidates first, then other feasible actions
-            rest = [parse_action(line) for line in ep.expert_plan[step.t :]]
-            undo = [u for u in undo_candidates(env, obs, hist, rest) if u[1] != expert]
-            for pert, a, judged_obs, done in undo:
-                row(
-                    short_action(a),
-                    1,
-                    UNDO_SCORE,
-                    "suboptimal",
-                    pert,
-                    obs_=judged_obs,
-                    action=a,
-                    done=done,
-                    progress_score=progress_of(a, done),
-                )
-            undone = {a for _, a, _, _ in undo}  # not scored again by similarity below
-            row(short_action(expert), 1, 10.0, "expert", "", action=expert)
-            for kind, text, judged_obs, done in hard_negatives(env, obs, expert, rng, negatives_per_state, stats):
-                # below 3: syntax errors lowest, precondition violations just under the suboptimal band
-                row(
-                    text,
-                    0,
-                    0.0 if kind in ("malformed", "unknown_id") else 1.0 + rng.random(),
-                    "hard_negative",
-                    kind,
-                    judged_obs,
-                    done=done,
-                )
-            if planner is not None and beam_candidates > 0:
-                ctx = PlannerContext(ep.goal, ep.goal_text, obs, hist, [], classes, allow_stop=False)
-                for c in planner.propose(ctx, beam_candidates):
-                    stats.beam_candidates += 1
-                    if c.action is None:
-                        stats.beam_unparsable += 1
-                        continue
-                    if c.action == expert:
-                        stats.beam_equal_expert += 1
-                        continue
-                    if c.action in undone:
-                        continue
-                    if not env.is_feasible(c.action):
-                        stats.beam_infeasible += 1
-                        continue
-                    pool.append(("beam", c.action))
-            others = [a for a in other_actions(env, obs) if a != expert and a not in undone]
-            rng.shuffle(others)
-            for a in others:
-                if len(pool) >= suboptimal_per_state:
-                    break
-                if all(a != b for _, b in pool) and env.is_feasible(a):
-                    pool.append(("other_feasible", a))
-            pool = pool[:suboptimal_per_state]
-            if pool:  # scored by similarity to the expert action
-                sims = similarity(natural(expert), [natural(a) for _, a in pool])
-                for (src, a), sim in zip(pool, sims):
-                    row(
-                        short_action(a),
-                        1,
-                        similarity_score(float(sim)),
-                        "suboptimal",
-                        src,
-                        action=a,
-                        progress_score=progress_of(a),
-                    )
+            rows += state_rows(
+                ExpertState(step, split, classes),
+                planner,
+                rng,
+                similarity,
+                stats,
+                negatives_per_state=negatives_per_state,
+                suboptimal_per_state=suboptimal_per_state,
+                beam_candidates=beam_candidates,
+            )
     bar.close()
     return pd.DataFrame(rows, columns=COLUMNS), stats
 

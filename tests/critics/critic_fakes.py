@@ -115,7 +115,7 @@ _TRAINED: dict = {}
 def trained_critics(tmp_path_factory) -> dict:
     """C_F, C_Q and DGAP trained once per test session on tiny synthetic data (about 15 s in all)."""
     if not _TRAINED:
-        from pipeline.critics.model import train_dgap_critic, train_feasibility_critic, train_quality_critic
+        from pipeline.critics.training import train_dgap_critic, train_feasibility_critic, train_quality_critic
 
         root = tmp_path_factory.mktemp("critics")
         backbone = tiny_backbone(root / "tiny_bert")

@@ -189,7 +189,7 @@ def test_a_new_critic_is_one_entry_of_the_registry(monkeypatch, tmp_path):
     assert kinds()[-1] == "novelty" and kind_spec("novelty") is DUMMY
 
     # the model: rows, labels and loss from the entry
-    from pipeline.critics.model import critic_rows, labels_for, row_weights
+    from pipeline.critics.training import critic_rows, labels_for, row_weights
 
     df = synthetic_frame(4, 1)
     assert len(critic_rows(df, "novelty")) == len(df) > len(critic_rows(df, "quality"))
@@ -217,7 +217,8 @@ def test_a_new_critic_is_one_entry_of_the_registry(monkeypatch, tmp_path):
     assert critic_dirs()["novelty"] == "models/cn" and "novelty" not in critic_dirs(tune=True)
 
     # the scorer: its meta is accepted, and a stale one names its stage
-    from pipeline.critics.model import ARCHITECTURE, INPUT_FORMAT, META_FILE
+    from pipeline.critics.encoding import INPUT_FORMAT
+    from pipeline.critics.network import ARCHITECTURE, META_FILE
     from pipeline.critics.scorer import SCORERS, read_meta
     from pipeline.text import CRITIC_RENDERING_VERSION, RenderingMismatch
 

@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from pipeline.critics.layer_cache import freeze_lower, with_lower_states
-from pipeline.critics.model import collate_packs, encode, load_backbone
+from pipeline.critics.encoding import collate_packs, encode
+from pipeline.critics.network import load_backbone
 from tests.critics.critic_fakes import synthetic_frame, tiny_params
 
 MAX_LENGTH = 128

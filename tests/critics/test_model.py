@@ -8,14 +8,13 @@ import pytest
 
 
 from pipeline.critics.evaluation import evaluate_critics
-from pipeline.critics.model import (
-    META_FILE,
+from pipeline.critics.encoding import encode, split_state_action
+from pipeline.critics.network import META_FILE
+from pipeline.critics.training import (
     CriticDataError,
     critic_rows,
-    encode,
     load_critic_data,
     sample_rows,
-    split_state_action,
     train_feasibility_critic,
 )
 from pipeline.text import ACTION_SEP, CRITIC_RENDERING_VERSION
@@ -80,7 +79,7 @@ def test_report_is_json(report):
 def test_packed_encoding_keeps_the_action(trained):
     from transformers import AutoTokenizer
 
-    from pipeline.critics.model import CANDIDATE_TOKENS, state_tokens
+    from pipeline.critics.encoding import CANDIDATE_TOKENS, state_tokens
 
     tok = AutoTokenizer.from_pretrained(str(trained["backbone"]))
     text = "goal: x | see: " + " ".join(f"cup({i})" for i in range(200)) + " || action: grab plate(7)"
@@ -105,7 +104,7 @@ def test_packed_encoding_keeps_the_action(trained):
 def test_rows_of_one_state_share_a_pack(trained):
     from transformers import AutoTokenizer
 
-    from pipeline.critics.model import collate_packs
+    from pipeline.critics.encoding import collate_packs
 
     tok = AutoTokenizer.from_pretrained(str(trained["backbone"]))
     texts = ["goal: a || action: walk cup(1)", "goal: b || action: grab x(2)", "goal: a || action: open box(3)"]
@@ -130,7 +129,7 @@ def test_rows_of_one_state_share_a_pack(trained):
 def test_packed_attention_mask():
     import torch
 
-    from pipeline.critics.model import packed_attention_mask
+    from pipeline.critics.encoding import packed_attention_mask
 
     seg = torch.tensor([[0, 0, 1, 1, 2, -1]])
     m = packed_attention_mask(seg, torch.float32)
@@ -185,7 +184,7 @@ def test_sample_takes_whole_states():
 
 
 def test_verb_balance_weights_only_outnumbered_feasible_rows_up():
-    from pipeline.critics.model import row_weights
+    from pipeline.critics.training import row_weights
 
     rows = [("open box(1)", 1)] * 2 + [("open box(1)", 0)] * 6 + [("walk box(1)", 1)] * 8 + [("walk box(9)", 0)] * 2
     df = pd.DataFrame({"text": [f"s || action: {a}" for a, _ in rows], "feasible": [f for _, f in rows]})
@@ -200,7 +199,7 @@ def test_verb_balance_weights_only_outnumbered_feasible_rows_up():
 def test_weighted_loss_is_the_weighted_mean():
     import torch
 
-    from pipeline.critics.model import CandidatePooledCritic
+    from pipeline.critics.network import CandidatePooledCritic
 
     class Encoder(torch.nn.Module):
         config = type("C", (), {"hidden_size": 2, "hidden_dropout_prob": 0.0, "pad_token_id": 0})()

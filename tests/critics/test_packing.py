@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.critics.model import collate_packs, encode, load_backbone
+from pipeline.critics.encoding import collate_packs, encode
+from pipeline.critics.network import load_backbone
 from tests.critics.critic_fakes import synthetic_frame, tiny_params
 
 MAX_LENGTH = 128
@@ -56,7 +57,7 @@ def test_score_does_not_depend_on_the_pack(minilm, texts, attn):
 
 def test_the_state_in_a_pack_is_the_state_encoded_alone(minilm, texts):
     """State tokens see the state only: their states equal a plain (2-D mask) run on [CLS] state [SEP]."""
-    from pipeline.critics.model import packed_attention_mask, split_state_action
+    from pipeline.critics.encoding import packed_attention_mask, split_state_action
 
     tok, model = minilm
     state, _ = split_state_action(texts[0])
@@ -77,7 +78,7 @@ def test_the_state_in_a_pack_is_the_state_encoded_alone(minilm, texts):
 
 @pytest.mark.parametrize("kind", ["feasibility", "quality"])
 def test_packed_batch_loss_is_the_per_row_loss(minilm, texts, kind):
-    from pipeline.critics.model import labels_for
+    from pipeline.critics.training import labels_for
 
     tok, model = minilm
     model.kind = kind
@@ -141,7 +142,7 @@ def test_int8_packed_scores(minilm, texts):
 
 
 def test_dataset_packs_the_rows_of_a_state(minilm):
-    from pipeline.critics.model import _dataset, row_weights
+    from pipeline.critics.training import _dataset, row_weights
 
     tok, _ = minilm
     df = synthetic_frame(5, seed=4)
@@ -155,7 +156,7 @@ def test_dataset_packs_the_rows_of_a_state(minilm):
 
 
 def test_pairwise_rank_loss_orders_within_a_pack_only():
-    from pipeline.critics.model import RANK_SCALE, pairwise_rank_loss
+    from pipeline.critics.network import RANK_SCALE, pairwise_rank_loss
 
     logits = torch.tensor([0.5, 0.1, -0.2, 0.9])
     labels = torch.tensor([1.0, 0.0, 0.0, -1.0])
@@ -174,7 +175,8 @@ def test_pairwise_rank_loss_orders_within_a_pack_only():
 
 
 def test_rank_weight_adds_the_ranking_term_to_the_regression_loss(minilm, texts):
-    from pipeline.critics.model import labels_for, pairwise_rank_loss
+    from pipeline.critics.network import pairwise_rank_loss
+    from pipeline.critics.training import labels_for
 
     tok, model = minilm
     model.kind = "quality"

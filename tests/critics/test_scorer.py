@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from pipeline.critics.model import META_FILE
+from pipeline.critics.network import META_FILE
 from pipeline.critics.scorer import CriticLoadError, FeasibilityScorer, QualityScorer, load_critic
 from pipeline.text import RENDERING_VERSION, RenderingMismatch
 from tests.critics.critic_fakes import trained_critics
@@ -118,7 +118,7 @@ def test_corrupt_weights(trained, tmp_path, damage):
 
 
 def test_missing_or_corrupt_head(trained, tmp_path):
-    from pipeline.critics.model import HEAD_FILE
+    from pipeline.critics.network import HEAD_FILE
 
     d = _copy(trained["cf"], tmp_path)
     (d / HEAD_FILE).write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00{}")

@@ -1,11 +1,11 @@
-"""The critics' training curves: transformers' DVCLive callback writes dvclive's files, and only those."""
+"""The critics' training curves: a Trainer callback writes dvclive's files, and only those."""
 
 import json
 
 import pandas as pd
 
 from pipeline import reproducibility
-from pipeline.critics.model import _curve_name, train_quality_critic
+from pipeline.critics.training import _curve_name, train_quality_critic
 from tests.critics.critic_fakes import synthetic_frame, tiny_backbone, tiny_params
 
 
