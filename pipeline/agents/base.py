@@ -1,5 +1,5 @@
-"""What every agent shares: the Agent protocol, the per-step and per-episode records, and a guarded
-way to call the planner and the critics.
+"""What every agent shares: the Agent protocol, the proposals' records (the record types are in
+pipeline.records), and a guarded way to call the planner and the critics.
 
 An agent never touches the environment. `rollout` hands it a `Turn` (fresh observation, executed
 history, the last simulator result, an opaque snapshot of the current state) and gets back a
@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -29,13 +29,12 @@ from pipeline.env.environment import StepResult
 from pipeline.env.observation import Observation
 from pipeline.env.parser import ActionParseError, parse_action
 from pipeline.planners.base import Candidate, Planner, PlannerContext, PlannerError
-from pipeline.records import NOT_CONSIDERED
+from pipeline.records import ProposalRecord, StepRecord
 from pipeline.stop import DONE, is_stop_text
 from pipeline.text import render_critic_input, short_action
 
 NOT_DONE = "not done: the task is not complete yet; give the next action"  # the feedback after a dropped stop
 MAX_TEXT = 300  # characters of planner text kept per proposal in the records
-TIME_FIELDS = ("wall_seconds", "planner_seconds", "critic_seconds")  # the only fields two same-seed runs may differ in
 
 
 def is_stop(c: Candidate) -> bool:
@@ -51,128 +50,8 @@ def _finite(x: Any, default: float | None = None) -> float | None:
     return x if math.isfinite(x) else default
 
 
-# ---------------------------------------------------------------------------------------------
-# Records (plain dataclasses: dataclasses.asdict gives JSON-serialisable dicts)
-# ---------------------------------------------------------------------------------------------
-@dataclass
-class ProposalRecord:
-    attempt: int  # which planner call of this step produced it (0 = first)
-    text: str  # what the planner said (truncated to MAX_TEXT)
-    action: str | None  # parsed action, script form; None when it did not parse
-    logprob: float | None  # log pi_llm(a|s) as the planner gave it (None when not finite)
-    error: str | None = None  # the planner's parse/backend error for this candidate
-    p_feasible: float | None = None  # C_F's P(feasible), when asked
-    quality: float | None = None  # C_Q's score (DGAP: its single regressor's score), when asked
-    # chosen | infeasible | low_quality | low_score | not_chosen | repeat | failed_before | duplicate | stop
-    # | sent_unparsed | unused | over_budget | program | sampled | decider | random_walk
-    verdict: str = ""
-
-
-@dataclass
-class StepRecord:
-    step: int  # index of this turn in the episode
-    goal_text: str = ""  # the goal text the planner was given (MLDT: the current sub-goal)
-    proposals: list[ProposalRecord] = field(default_factory=list)
-    feedback: list[str] = field(default_factory=list)  # every feedback string given to the planner this turn, in order
-    action: str | None = (
-        None  # what was sent to the simulator (script form, or the raw unparsed text); None: nothing sent
-    )
-    executed: bool = False
-    error_type: str | None = None
-    message: str = ""
-    missing_preconditions: list[str] = field(default_factory=list)
-    outcome: str = ""  # executed | failed | idle | stop | planner_error | agent_error
-    reason: str = ""  # why: planner error text, fallback description, assertion recovery, backtracking
-    fallback: str | None = None  # what was done when no candidate passed (best_rejected / none_feasible / random_walk)
-    restored: bool = False  # the agent had the simulator state restored to an earlier snapshot first (Tree-Planner)
-    counts_as_step: bool = True  # False only for the final stop turn
-    candidates_considered: int = 0  # distinct candidates the method looked at (candidates_considered())
-    stops_dropped: int = 0  # stop answers a closed-loop agent dropped (EPISODE_END)
-    planner_calls: int = 0
-    tokens_in: int = 0
-    tokens_out: int = 0
-    planner_seconds: float = 0.0
-    critic_calls: int = 0  # critic invocations (each scores a batch)
-    critic_texts: int = 0  # texts scored
-    critic_seconds: float = 0.0
-    wall_seconds: float = 0.0
-
-
-@dataclass
-class EpisodeRecord:
-    episode_id: str
-    method: str
-    split: str
-    seed: int
-    max_steps: int
-    success: bool = False  # the goal holds at the end
-    steps: int = 0  # turns that cost a step (actions sent + planner errors + idle steps)
-    n_sent: int = 0  # actions sent to the simulator (denominator of step-level Exec)
-    n_executed: int = 0
-    any_failure: bool = False  # some sent action failed (episode-level Exec counts episodes without one)
-    stop_reason: str = ""  # goal | step_limit; open loop also plan_end | tree_exhausted | planner_stop
-    failures_by_error_type: dict[str, int] = field(default_factory=dict)
-    planner_calls: int = 0
-    tokens_in: int = 0
-    tokens_out: int = 0
-    planner_errors: int = 0  # turns lost to a planner that raised, hung or returned garbage
-    agent_errors: int = 0  # turns lost to a bug in an agent or critic (should stay 0)
-    critic_calls: int = 0
-    critic_texts: int = 0
-    rejected_cf: int = 0  # proposals C_F rejected
-    rejected_cq: int = 0  # proposals C_Q (or DGAP's regressor) rejected
-    fallbacks: int = 0
-    candidates_considered: int = 0  # summed over the steps
-    stops_dropped: int = 0
-    goal_progress: list[int] = field(default_factory=list)  # per predicate, at the end
-    goal_counts: list[int] = field(default_factory=list)  # per predicate, how many it asks for
-    planner_seconds: float = 0.0
-    critic_seconds: float = 0.0
-    wall_seconds: float = 0.0
-    step_records: list[StepRecord] = field(default_factory=list)
-
-    @property
-    def exec_rate(self) -> float | None:
-        return self.n_executed / self.n_sent if self.n_sent else None
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @staticmethod
-    def from_dict(d: dict) -> "EpisodeRecord":
-        def known(cls, x: dict) -> dict:  # tolerate fields added by later versions
-            names = {f.name for f in fields(cls)}
-            return {k: v for k, v in x.items() if k in names}
-
-        d = known(EpisodeRecord, d)
-        steps = []
-        for s in d.get("step_records", []):
-            s = known(StepRecord, s)
-            s["proposals"] = [ProposalRecord(**known(ProposalRecord, p)) for p in s.get("proposals", [])]
-            steps.append(StepRecord(**s))
-        d["step_records"] = steps
-        return EpisodeRecord(**d)
-
-    def comparable(self) -> dict:
-        """The record without its timing fields: equal for two runs with the same seed."""
-
-        def strip(x):
-            if isinstance(x, dict):
-                return {k: strip(v) for k, v in x.items() if k not in TIME_FIELDS}
-            if isinstance(x, list):
-                return [strip(v) for v in x]
-            return x
-
-        return strip(self.to_dict())
-
-
-def candidates_considered(step: StepRecord) -> int:
-    """The distinct candidates (by action, else by text) a step's agent looked at: every proposal but those it
-    never looked at (NOT_CONSIDERED); a repeat or duplicate of one is the same candidate."""
-    return len({p.action or "text:" + p.text.strip() for p in step.proposals if p.verdict not in NOT_CONSIDERED})
-
-
 def proposal_record(c: Candidate, attempt: int) -> ProposalRecord:
+    """A planner candidate as the records keep it (text cut to MAX_TEXT, a non-finite logprob as None)."""
     text = c.text if isinstance(c.text, str) else repr(c.text)
     return ProposalRecord(
         attempt,

@@ -15,7 +15,6 @@ from pipeline.agents.base import (
     AgentBase,
     Decision,
     FailureMemory,
-    StepRecord,
     Turn,
     candidate_key,
     record_proposals,
@@ -24,6 +23,7 @@ from pipeline.agents.base import (
 from pipeline.agents.ddcg import Entry, GuidedAgent
 from pipeline.env.goals import RELATIONS, Goal, Predicate
 from pipeline.planners.base import Candidate
+from pipeline.records import StepRecord
 
 
 # ---------------------------------------------------------------------------------------------

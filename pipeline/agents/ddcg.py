@@ -56,14 +56,13 @@ from pipeline.agents.base import (
     AgentBase,
     Decision,
     FailureMemory,
-    ProposalRecord,
-    StepRecord,
     Turn,
     proposal_record,
     send_top,
 )
 from pipeline.agents.walks import walk_targets
 from pipeline.planners.base import Candidate, PlannerContext
+from pipeline.records import ProposalRecord, StepRecord
 from pipeline.text import short_action
 
 

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from pipeline.agents.base import AgentBase, Decision, StepRecord, Turn, proposal_record, send_top
+from pipeline.agents.base import AgentBase, Decision, Turn, proposal_record, send_top
+from pipeline.records import StepRecord
 
 
 class LIDAgent(AgentBase):

@@ -23,7 +23,6 @@ from __future__ import annotations
 from pipeline.agents.base import (
     AgentBase,
     Decision,
-    StepRecord,
     Turn,
     proposal_record,
     send_top,
@@ -33,6 +32,7 @@ from pipeline.agents.base import candidate_key
 from pipeline.env.actions import Action
 from pipeline.env.environment import VirtualHomeEnv
 from pipeline.planners.base import Candidate
+from pipeline.records import StepRecord
 
 RANDOM_TRIES = 20  # random walks drawn before the agent gives up and sends the top proposal
 

@@ -17,7 +17,6 @@ from pipeline.agents.base import (
     AgentBase,
     Decision,
     PlannerFailure,
-    StepRecord,
     Turn,
     call_with_timeout,
     candidate_key,
@@ -35,6 +34,7 @@ from pipeline.planners.program_writer import (
     parse_line,
     program_line,
 )
+from pipeline.records import StepRecord
 from pipeline.text import short_action
 
 

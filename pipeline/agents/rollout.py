@@ -17,20 +17,12 @@ from collections import Counter
 
 import numpy as np
 
-from pipeline.agents.base import (
-    Agent,
-    Decision,
-    EpisodeRecord,
-    PlannerFailure,
-    Snapshot,
-    StepRecord,
-    Turn,
-    candidates_considered,
-)
+from pipeline.agents.base import Agent, Decision, PlannerFailure, Snapshot, Turn
 from pipeline.env.actions import Action
 from pipeline.env.environment import StepResult, VirtualHomeEnv
 from pipeline.env.parser import ActionParseError, parse_action
 from pipeline.planners.base import PlannerError
+from pipeline.records import EpisodeRecord, StepRecord, candidates_considered
 from pipeline.text import short_action
 
 

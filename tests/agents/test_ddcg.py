@@ -239,7 +239,7 @@ def test_without_cq_the_most_probable_safe_candidate_is_taken(episode):
 def test_eq3_sampling_follows_the_reweighted_distribution():
     """selection='sample' draws from pi*exp(q/beta) normalised over the accepted set."""
     from pipeline.agents.ddcg import Entry
-    from pipeline.agents.base import ProposalRecord
+    from pipeline.records import ProposalRecord
     from pipeline.planners.base import Candidate
 
     agent = DDCGAgent(ScriptedPlanner(), object(), object(), tau=7.0, beta=1.0, selection="sample")

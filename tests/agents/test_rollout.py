@@ -6,7 +6,7 @@ from dataclasses import asdict
 import pytest
 from agent_fakes import EXPERT, FlakyPlanner, ScriptedPlanner, TableQuality, TruthFeasibility, make_episode, ev_params
 
-from pipeline.agents.base import EpisodeRecord
+from pipeline.records import EpisodeRecord
 from pipeline.agents.registry import make_agent
 from pipeline.agents.rollout import rollout
 from pipeline.agents.open_loop import ProgPromptAgent

@@ -7,7 +7,7 @@ import pytest
 
 from prefect import task
 
-from pipeline.agents.base import TIME_FIELDS
+from pipeline.records import TIME_FIELDS
 from pipeline.evaluation import runner
 from pipeline.evaluation.runner import EvalSpec, episode_seed, run_jobs
 from pipeline.records import read_records
