@@ -5,7 +5,6 @@ to the built train split) -> write, check on the written files, publish -> metri
 The split files are written into a temporary directory beside `out_dir`, checked there
 (`check_splits`, which also replays every expert plan in the simulator), and only then moved
 into place in one step, so `out_dir` is either the complete new build or untouched.
-`build_episodes` is the same pipeline without Prefect (tests, notebooks).
 """
 
 from __future__ import annotations
@@ -179,35 +178,6 @@ def _builder(params: EpisodesParams):
     apartments = load_apartments(params)
     held = choose_held_out(apartments, params)
     return apartments, held, SplitBuilder(params, apartments, held)
-
-
-def build_episodes(
-    params: EpisodesParams,
-    out_dir: str | Path = "data/episodes",
-    metrics_path: str | Path = "reports/episodes_metrics.json",
-) -> dict:
-    """The train/validation side of the stage pair without Prefect. Returns the metrics (also written)."""
-    _, held, builder = _builder(params)
-    splits = generate_all_splits(params, builder)
-    metrics = write_and_publish(splits, params, out_dir, held)
-    write_json(metrics, metrics_path)
-    return metrics
-
-
-def build_test_episodes(
-    params: EpisodesParams,
-    episodes_dir: str | Path = "data/episodes",
-    out_dir: str | Path = "data/test_episodes",
-    metrics_path: str | Path = "reports/test_episodes_metrics.json",
-) -> dict:
-    """The test side without Prefect: the three test splits from `test_seed`, checked against the built
-    train and validation splits in `episodes_dir`."""
-    _, held, builder = _builder(params)
-    built = load_splits(episodes_dir)
-    splits = generate_test_splits(params, builder, built)
-    metrics = write_and_publish(splits, params, out_dir, held, check_with=(episodes_dir,))
-    write_json(metrics, metrics_path)
-    return metrics
 
 
 # -- Prefect --------------------------------------------------------------------------------------

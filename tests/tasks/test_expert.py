@@ -14,7 +14,7 @@ from tests.params_helpers import section
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory, scenes_dir):
+def built(tmp_path_factory, scenes_dir, prefect):
     out = tmp_path_factory.mktemp("expert_build")
     params = section(
         "episodes",

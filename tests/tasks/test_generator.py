@@ -9,7 +9,7 @@ from virtualhome_eval.simulation.evolving_graph.environment import Relation
 from pipeline.config import EpisodesParams, ParamsError
 from pipeline.env import resources
 from pipeline.env.graph_io import GraphError
-from pipeline.tasks.flow import build_episodes
+from pipeline.tasks.flow import build_episodes_flow
 from pipeline.tasks.generator import (
     SPLITS,
     EpisodeGenerationError,
@@ -107,7 +107,7 @@ def test_goal_semantics_at_the_start(episodes):
     assert {"INSIDE", "ON"} <= seen_kinds
 
 
-def test_same_params_give_byte_identical_files(tmp_path, scenes_dir):
+def test_same_params_give_byte_identical_files(tmp_path, scenes_dir, prefect):
     params = tiny(scenes_dir, shortest_plan_episodes=0)
     for run in ("a", "b"):
         build_both(params, tmp_path / run, tmp_path / run / "m.json")
@@ -116,7 +116,7 @@ def test_same_params_give_byte_identical_files(tmp_path, scenes_dir):
         assert (tmp_path / "a" / d / f"{s}.parquet").read_bytes() == (tmp_path / "b" / d / f"{s}.parquet").read_bytes()
     assert json.loads((tmp_path / "a" / "m.json").read_text()) == json.loads((tmp_path / "b" / "m.json").read_text())
     other = tiny(scenes_dir, shortest_plan_episodes=0, seed=1)
-    build_episodes(other, tmp_path / "c" / "episodes", tmp_path / "c" / "m.json")
+    build_episodes_flow(other, tmp_path / "c" / "episodes", tmp_path / "c" / "m.json")
     a = [e.goal_text for e in load_split(tmp_path / "a" / "episodes" / "train.parquet")]
     c = [e.goal_text for e in load_split(tmp_path / "c" / "episodes" / "train.parquet")]
     assert a != c
@@ -134,7 +134,7 @@ def test_missing_and_malformed_apartment_files_name_the_file(tmp_path):
         load_apartment(bad)
 
 
-def test_bad_apartment_in_the_directory_stops_the_build_and_writes_nothing(tmp_path, apartment1):
+def test_bad_apartment_in_the_directory_stops_the_build_and_writes_nothing(tmp_path, apartment1, prefect):
     d = tmp_path / "apartments"
     d.mkdir()
     (d / "A_graph.json").write_text(apartment1.read_text())
@@ -150,7 +150,7 @@ def test_bad_apartment_in_the_directory_stops_the_build_and_writes_nothing(tmp_p
         n_novel_tasks=1,
     )
     with pytest.raises(GraphError, match="B_graph.json"):
-        build_episodes(params, tmp_path / "data" / "episodes", tmp_path / "m.json")
+        build_episodes_flow(params, tmp_path / "data" / "episodes", tmp_path / "m.json")
     assert not (tmp_path / "data" / "episodes").exists() and not (tmp_path / "m.json").exists()
 
 
@@ -172,7 +172,7 @@ def test_apartment_without_goal_targets_is_a_clear_error(tmp_path):
         load_apartment(f)
 
 
-def test_params_out_of_range_and_unknown_keys(scenes_dir):
+def test_params_out_of_range_and_unknown_keys(scenes_dir, prefect):
     with pytest.raises(ValidationError):
         section("episodes", n_train=0)
     with pytest.raises(ValidationError):
@@ -184,8 +184,8 @@ def test_params_out_of_range_and_unknown_keys(scenes_dir):
     with pytest.raises(ParamsError, match="episodes.n_train"):
         default_params(episodes={"n_train": "many"})
     with pytest.raises(EpisodeGenerationError, match="episodes.held_out_apartments"):
-        build_episodes(
+        build_episodes_flow(
             tiny(scenes_dir, held_out_apartments=["NoSuchScene"]), "/nonexistent/never", "/nonexistent/m.json"
         )
     with pytest.raises(EpisodeGenerationError, match="episodes.apartment_dir"):
-        build_episodes(tiny("/nonexistent/apartments"), "/nonexistent/never", "/nonexistent/m.json")
+        build_episodes_flow(tiny("/nonexistent/apartments"), "/nonexistent/never", "/nonexistent/m.json")

@@ -10,7 +10,7 @@ import pytest
 from pipeline.config import EpisodesParams
 from pipeline.tasks import splits as splits_module
 from pipeline.tasks.expert import ExpertError
-from pipeline.tasks.flow import build_test_episodes
+from pipeline.tasks.flow import build_test_episodes_flow
 from tests.tasks.build_helpers import build_both, dirs
 from pipeline.tasks.generator import SPLITS, load_apartment, placements_of
 from tests.params_helpers import section
@@ -32,7 +32,7 @@ def small_params(scenes_dir=None, **kw) -> EpisodesParams:
 
 
 @pytest.fixture(scope="module")
-def multi(tmp_path_factory, scenes_dir):
+def multi(tmp_path_factory, scenes_dir, prefect):
     out = tmp_path_factory.mktemp("multi")
     params = small_params(scenes_dir)
     (out / "reports").mkdir()
@@ -41,7 +41,7 @@ def multi(tmp_path_factory, scenes_dir):
 
 
 @pytest.fixture(scope="module")
-def single(tmp_path_factory):
+def single(tmp_path_factory, prefect):
     out = tmp_path_factory.mktemp("single")
     params = small_params(None, n_train=6, n_validation=2, n_in_distribution=3, n_novel_scenes=3, n_novel_tasks=3)
     build_both(params, out, out / "m.json")
@@ -136,7 +136,7 @@ def test_metrics_file(multi):
     assert {"mean", "min", "max", "p50", "p90"} <= set(metrics["plan_length"]["all"])
 
 
-def test_a_failing_build_leaves_the_previous_outputs_untouched(multi, tmp_path, monkeypatch):
+def test_a_failing_build_leaves_the_previous_outputs_untouched(multi, tmp_path, monkeypatch, prefect):
     params, out, _ = multi
     target = tmp_path / "test_episodes"
     shutil.copytree(out / "test_episodes", target)
@@ -150,16 +150,18 @@ def test_a_failing_build_leaves_the_previous_outputs_untouched(multi, tmp_path, 
 
     monkeypatch.setattr(splits_module, "expert_plan", failing)
     with pytest.raises(ExpertError, match="novel_tasks_0000"):
-        build_test_episodes(params.model_copy(update={"test_seed": 8}), out / "episodes", target, tmp_path / "m.json")
+        build_test_episodes_flow(
+            params.model_copy(update={"test_seed": 8}), out / "episodes", target, tmp_path / "m.json"
+        )
     assert {p.name: p.read_bytes() for p in target.iterdir()} == before
     assert not (tmp_path / "m.json").exists()
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temporary leftovers
 
 
-def test_a_fresh_test_draw_keeps_train_and_stays_disjoint(multi, tmp_path):
+def test_a_fresh_test_draw_keeps_train_and_stays_disjoint(multi, tmp_path, prefect):
     params, out, _ = multi
     fresh = params.model_copy(update={"test_seed": params.test_seed + 1})
-    build_test_episodes(fresh, out / "episodes", tmp_path / "test_episodes", tmp_path / "m.json")
+    build_test_episodes_flow(fresh, out / "episodes", tmp_path / "test_episodes", tmp_path / "m.json")
     check_splits((out / "episodes", tmp_path / "test_episodes"), fresh, replay=False)  # disjoint, novel, ...
     old = load_splits(out / "test_episodes")
     new = load_splits(tmp_path / "test_episodes")
