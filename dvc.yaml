@@ -11,6 +11,7 @@ stages:
       - &io pipeline/io.py
       - &orchestration pipeline/orchestration.py
       - &provenance pipeline/provenance.py
+      - &paths pipeline/paths.py
       - &env pipeline/env
       - &tasks pipeline/tasks
     params:
@@ -42,6 +43,7 @@ stages:
       - *io
       - *orchestration
       - *provenance
+      - *paths
       - *env
       - *tasks
       - data/episodes
@@ -61,6 +63,7 @@ stages:
       - *io
       - *orchestration
       - *provenance
+      - *paths
       - *env
       - *tasks
       - &text pipeline/text.py
@@ -96,6 +99,7 @@ stages:
       - *io
       - *orchestration
       - *provenance
+      - *paths
       - *env
       - *tasks
       - *text
@@ -125,6 +129,7 @@ stages:
       - *io
       - *orchestration
       - *provenance
+      - *paths
       - *env
       - *tasks
       - *text
@@ -158,6 +163,7 @@ stages:
       - *io
       - *orchestration
       - *provenance
+      - *paths
       - *env
       - *tasks
       - *text
@@ -205,6 +211,7 @@ stages:
         - *io
         - *orchestration
         - *provenance
+        - *paths
         - *env
         - *tasks
         - *text
@@ -245,6 +252,7 @@ stages:
       - *io
       - *orchestration
       - *provenance
+      - *paths
       - *env
       - *tasks
       - *text
@@ -281,6 +289,7 @@ stages:
       - *io
       - *orchestration
       - *provenance
+      - *paths
       - *env
       - &episode pipeline/tasks/episode.py
       - &replay pipeline/tasks/replay.py
@@ -325,6 +334,7 @@ stages:
       - *io
       - *orchestration
       - *provenance
+      - *paths
       - *env
       - *episode
       - *replay
@@ -372,6 +382,7 @@ stages:
       - *io
       - *orchestration
       - *provenance
+      - *paths
       - *records
       - pipeline/reports
       - data/records/main

@@ -5,6 +5,7 @@ metrics: reports/test_episodes_metrics.json."""
 
 from pipeline.orchestration import run_stage  # first: it sets Prefect's environment before Prefect is imported
 
+from pipeline import paths  # noqa: E402
 from pipeline.tasks.flow import build_test_episodes_flow  # noqa: E402
 
 
@@ -12,7 +13,7 @@ def main() -> None:
     run_stage(
         "build_test_episodes",
         lambda p: build_test_episodes_flow(
-            p.episodes, "data/episodes", "data/test_episodes", "reports/test_episodes_metrics.json"
+            p.episodes, paths.EPISODES, paths.TEST_EPISODES, paths.TEST_EPISODES_METRICS
         ),
     )
 

@@ -6,38 +6,37 @@ shadow the `evaluate` package. Outs: data/records/main/ and data/records/ablatio
 
 from pipeline.orchestration import run_stage  # first: it sets Prefect's environment before Prefect is imported
 
+from pipeline import paths  # noqa: E402
 from pipeline.critics.base import critic_dirs  # noqa: E402
 from pipeline.evaluation.flow import evaluate_flow  # noqa: E402
 from pipeline.methods import ABLATIONS  # noqa: E402
 from pipeline.tasks.generator import TEST_SPLITS  # noqa: E402
 
-RECORDS = {"main": "data/records/main", "ablations": "data/records/ablations"}
-
 
 def body(p):
     methods = list(p.evaluation.methods)
-    records = {m: RECORDS["ablations" if m in ABLATIONS else "main"] for m in methods}
+    records = {m: paths.ABLATION_RECORDS if m in ABLATIONS else paths.MAIN_RECORDS for m in methods}
     out = evaluate_flow(
         p,
         methods,
         list(TEST_SPLITS),
-        "data/test_episodes",  # built by build_test_episodes from episodes.test_seed
-        "models/planner",
+        paths.TEST_EPISODES,  # built by build_test_episodes from episodes.test_seed
+        paths.PLANNER,
         critic_dirs(),  # ddcg_cq_progress's C_Q too
-        "reports/tuning.json",
+        paths.TUNING,
         records,
-        program_writer_dir="models/program_writer",
+        program_writer_dir=paths.PROGRAM_WRITER,
     )
     if "lid" in methods:  # the planner alone on validation too (issue: every split)
         evaluate_flow(
             p,
             ["lid"],
             ["validation"],
-            "data/episodes",
-            "models/planner",
+            paths.EPISODES,
+            paths.PLANNER,
             critic_dirs(tune=True),  # lid reads none; the same as before the stages merged
-            "reports/tuning.json",
-            RECORDS["main"],
+            paths.TUNING,
+            paths.MAIN_RECORDS,
         )
     return {"jobs": len(out)}
 

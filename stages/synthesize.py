@@ -8,16 +8,17 @@ import sys
 
 from pipeline.orchestration import run_stage  # first: it sets Prefect's environment before Prefect is imported
 
+from pipeline import paths  # noqa: E402
 from pipeline.critics.flow import synthesize_flow  # noqa: E402
 
 SIDES = {
-    "train": ("synthesize", ("train", "validation"), "data/episodes", "data/critic_data", "synthesis_stats"),
+    "train": ("synthesize", ("train", "validation"), paths.EPISODES, paths.CRITIC_DATA, paths.SYNTHESIS_STATS),
     "test": (
         "synthesize_test",
         ("in_distribution", "novel_scenes", "novel_tasks"),
-        "data/test_episodes",
-        "data/critic_test_data",
-        "synthesis_test_stats",
+        paths.TEST_EPISODES,
+        paths.CRITIC_TEST_DATA,
+        paths.SYNTHESIS_TEST_STATS,
     ),
 }
 
@@ -28,7 +29,5 @@ if __name__ == "__main__":
     stage, splits, episodes_dir, out_dir, stats = SIDES[side]
     run_stage(
         stage,
-        lambda p: synthesize_flow(
-            p.synthesis, splits, episodes_dir, "models/planner", out_dir, f"reports/{stats}.json"
-        ),
+        lambda p: synthesize_flow(p.synthesis, splits, episodes_dir, paths.PLANNER, out_dir, stats),
     )

@@ -7,11 +7,10 @@ import tempfile
 
 from pipeline.orchestration import run_stage  # first: it sets Prefect's environment before Prefect is imported
 
+from pipeline import paths  # noqa: E402
 from pipeline.critics.base import CRITICS, kind_spec  # noqa: E402
 from pipeline.critics.flow import train_critic_flow  # noqa: E402
 from pipeline.critics.synthesis import copy_with_label  # noqa: E402
-
-DATA = "data/critic_data"
 
 
 def body(p, name: str) -> dict:
@@ -19,7 +18,7 @@ def body(p, name: str) -> dict:
     with tempfile.TemporaryDirectory(prefix=f"critic-data-{spec.short}-") as tmp:
         # a critic whose labels are not its kind's own column trains on a copy holding them in that column
         own = kind_spec(spec.kind).label_column == spec.label_column
-        data = DATA if own else str(copy_with_label(DATA, spec.label_column, tmp))
+        data = paths.CRITIC_DATA if own else str(copy_with_label(paths.CRITIC_DATA, spec.label_column, tmp))
         return train_critic_flow(
             spec.kind,
             p.critics.train_params(spec.params),

@@ -2,6 +2,7 @@
 
 from pipeline.orchestration import run_stage  # first: it sets Prefect's environment before Prefect is imported
 
+from pipeline import paths  # noqa: E402
 from pipeline.planners.flow import train_planner_flow  # noqa: E402
 
 if __name__ == "__main__":
@@ -11,8 +12,8 @@ if __name__ == "__main__":
             p.planner.local,
             p.evaluation,
             p.planner.num_candidates,
-            "data/episodes",
-            "models/planner",
-            "reports/planner_train.json",
+            paths.EPISODES,
+            paths.PLANNER,
+            paths.PLANNER_TRAIN,
         ),
     )

@@ -2,6 +2,7 @@
 
 from pipeline.orchestration import run_stage  # first: it sets Prefect's environment before Prefect is imported
 
+from pipeline import paths  # noqa: E402
 from pipeline.planners.program_writer_flow import train_program_writer_flow  # noqa: E402
 
 if __name__ == "__main__":
@@ -9,9 +10,9 @@ if __name__ == "__main__":
         "train_program_writer",
         lambda p: train_program_writer_flow(
             p.planner.program_writer,
-            "data/episodes",
-            "models/planner",
-            "models/program_writer",
-            "reports/program_writer_train.json",
+            paths.EPISODES,
+            paths.PLANNER,
+            paths.PROGRAM_WRITER,
+            paths.PROGRAM_WRITER_TRAIN,
         ),
     )

@@ -3,6 +3,7 @@ Outs: reports/tuning.json."""
 
 from pipeline.orchestration import run_stage  # first: it sets Prefect's environment before Prefect is imported
 
+from pipeline import paths  # noqa: E402
 from pipeline.critics.base import critic_dirs  # noqa: E402
 from pipeline.evaluation.flow import tune_flow  # noqa: E402
 
@@ -11,12 +12,12 @@ if __name__ == "__main__":
         "tune",
         lambda p: tune_flow(
             p,
-            "data/episodes",
-            "models/planner",
+            paths.EPISODES,
+            paths.PLANNER,
             critic_dirs(tune=True),
-            "data/critic_data",
-            "data/records/tuning",
-            "reports/tuning.json",
-            "reports/plots/sr_vs_tau.csv",
+            paths.CRITIC_DATA,
+            paths.TUNING_RECORDS,
+            paths.TUNING,
+            paths.SR_VS_TAU,
         ),
     )

@@ -201,9 +201,7 @@ def write_and_publish_task(splits, params, out_dir, held, check_with=()):
 
 
 @flow(name="build-episodes", log_prints=False, persist_result=False, validate_parameters=False)
-def build_episodes_flow(
-    params: EpisodesParams, out_dir: str = "data/episodes", metrics_path: str = "reports/episodes_metrics.json"
-) -> dict:
+def build_episodes_flow(params: EpisodesParams, out_dir: str, metrics_path: str) -> dict:
     """Prefect flow of the build_episodes stage (train and validation); returns a summary for its timing record."""
     start = time.perf_counter()
     apartments, held, builder = load_apartments_task(params)
@@ -215,12 +213,7 @@ def build_episodes_flow(
 
 
 @flow(name="build-test-episodes", log_prints=False, persist_result=False, validate_parameters=False)
-def build_test_episodes_flow(
-    params: EpisodesParams,
-    episodes_dir: str = "data/episodes",
-    out_dir: str = "data/test_episodes",
-    metrics_path: str = "reports/test_episodes_metrics.json",
-) -> dict:
+def build_test_episodes_flow(params: EpisodesParams, episodes_dir: str, out_dir: str, metrics_path: str) -> dict:
     """Prefect flow of the build_test_episodes stage (the three test splits, from `test_seed`)."""
     start = time.perf_counter()
     apartments, held, builder = load_apartments_task(params)
