@@ -1,7 +1,7 @@
 # Every value lives here; pipeline/config.py checks types (a missing or unknown key is an error that names it).
 episodes:
   seed: 0  # train and validation
-  test_seed: 20261216  # the three test splits; first used for the committed tables
+  test_seed: 20261216  # the three test splits (a fresh draw: docs/draws.md)
   apartment_dir: ../shared/virtualhome/scenes
   held_out_apartments:
   - TrimmedTestScene3
@@ -47,7 +47,7 @@ planner:
     n_layer: 3
     n_head: 4
     n_embd: 96
-    max_length: 512  # above the longest training prompt (490 tokens with the whole history), so the goal is not cut
+    max_length: 512  # above the longest training prompt (docs/deviations.md), so the goal is not cut
     epochs: 12.0
     batch_size: 16
     batches_by_length: false
@@ -110,7 +110,7 @@ critics:
   quality:
     backbone: minilm
     num_layers: 3
-    frozen_layers: 1  # C_Q ranks better with two layers learning (reports/experiments/critic_training)
+    frozen_layers: 1  # C_Q ranks better with two layers learning (docs/deviations.md, "Frozen lower layers")
     max_length: 256
     learning_rate: 0.0003
     weight_decay: 0.01

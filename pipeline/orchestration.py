@@ -19,8 +19,7 @@ for _key, _value in {
     "PREFECT_RESULTS_PERSIST_BY_DEFAULT": "false",
     "PREFECT_LOGGING_LEVEL": "WARNING",
     "TOKENIZERS_PARALLELISM": "false",
-    # With more runnable threads than cores (two eval workers, a busy machine), spinning OpenMP
-    # threads slowed training here by 14x; passive waiting costs nothing when cores are free.
+    # spinning OpenMP threads slow training many times over when threads outnumber cores (docs/speed.md)
     "OMP_WAIT_POLICY": "PASSIVE",
     "HF_HUB_OFFLINE": "1",
     "HF_DATASETS_OFFLINE": "1",

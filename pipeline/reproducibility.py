@@ -6,8 +6,7 @@ from contextlib import contextmanager
 
 import torch
 
-# CPU kernels split their sums by thread count, so the checkpoint's bytes depend on it: a tiny planner trained with
-# 1 and with 2 threads differed (measured). Training always uses this many, whatever the machine has.
+# CPU kernels split their sums by thread count, so a checkpoint's bytes depend on it (docs/reproducibility.md).
 TRAIN_THREADS = 2
 
 

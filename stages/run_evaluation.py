@@ -34,7 +34,7 @@ def body(p):
             ["validation"],
             paths.EPISODES,
             paths.PLANNER,
-            critic_dirs(tune=True),  # lid reads none; the same as before the stages merged
+            critic_dirs(tune=True),  # lid reads none
             paths.TUNING,
             paths.MAIN_RECORDS,
         )

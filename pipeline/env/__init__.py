@@ -12,6 +12,6 @@ from pipeline.env.parser import ActionParseError, parse_action
 # "random" port for its Prefect API server and two process-pool workers would hang on one port.
 # Nothing draws from the global random without seeding it first: rollouts seed each episode.
 random.seed()
-fast_simulator.install()  # the same states, a walk about 10x faster (tests/env/test_fast_simulator.py)
+fast_simulator.install()  # the same states, faster (tests/env/test_fast_simulator.py; docs/speed.md)
 
 __all__ = ["Action", "ActionParseError", "Goal", "Predicate", "StepResult", "VirtualHomeEnv", "parse_action"]

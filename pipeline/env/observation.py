@@ -106,9 +106,8 @@ def observe(state: EnvironmentState, char_id: int) -> Observation:
             )
         )
     shown = {o.id for o in objects}
-    # The simulator's loose rule: an object close to, or on, something the agent is close to is within reach.
-    # Without it, expert `open`s of "far" containers executed while other "far" ones failed, and C_F could not
-    # tell the two apart (it passed 4-21% of feasible `open`s, measured).
+    # The simulator's loose rule: an object close to, or on, something the agent is close to is within reach
+    # (without it, a "far" object the simulator lets the agent open reads like one it refuses).
     close_to_close = set().union(*(_ids_from(state, c, Relation.CLOSE) for c in close))
     reach = frozenset(o.id for o in objects if o.id in close or o.id in close_to_close or set(o.on) & close)
     # Relations to hidden nodes (floors, walls) say nothing useful; keep those to shown objects.

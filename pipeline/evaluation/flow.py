@@ -18,9 +18,8 @@ from pipeline.records import read_records, summarize
 
 def spread(rows: list, limit: int | None) -> list:
     """`limit` rows evenly spaced through `rows`, in order (all when `limit` is None or not smaller).
-    The split files are written in blocks: Novel Tasks' longer conjunctions first, then its held-out
-    pairs; Novel Scenes' held-out apartments first. The first 30 Novel Tasks episodes were all 4-condition
-    goals, so a prefix tested one kind of each split only."""
+    The split files are written in blocks (Novel Tasks' longer conjunctions first, then its held-out pairs;
+    Novel Scenes' held-out apartments first), so a prefix would test one kind of episode per split."""
     if not limit or limit >= len(rows):
         return list(rows)
     return [rows[i * len(rows) // limit] for i in range(limit)]

@@ -214,8 +214,8 @@ def fan_out(spec: EvalSpec, pending_file: str, paths: dict[str, str], key: str) 
 @contextmanager
 def api_shared_with_workers() -> Iterator[None]:
     """Inside a flow: worker processes spawned meanwhile (a ProcessPoolTaskRunner's) talk to this process's
-    Prefect API. Spawned without PREFECT_API_URL, each worker started an ephemeral server of its own (a
-    uvicorn process that took about 40 s to start on a busy machine and a tenth of a core while it ran)."""
+    Prefect API. Spawned without PREFECT_API_URL, each worker would start an ephemeral server of its own, slow to
+    start and costly while it runs (docs/speed.md)."""
     if os.environ.get("PREFECT_API_URL"):
         yield
         return

@@ -97,9 +97,7 @@ def prompt_text(ctx: PlannerContext, fmt: PromptFormat = PromptFormat()) -> str:
     return text + SEP
 
 
-# The policy learned what an id *is* in the train apartments (its embedding), and in held-out apartments the
-# same numbers name other objects: with real ids (12 epochs), the expert's put was among its 4 candidates in 4 of 68 put
-# steps of Novel Scenes' held-out apartments, against 79-98% in its train apartments (measured).
+# renumbered, since a real id names other objects in held-out apartments than in train ones (docs/deviations.md)
 ID_SCHEME = "ids-by-first-mention-v1"  # stored with the checkpoint; a policy trained on real ids is refused
 _ID = re.compile(r"\((\d+)\)")
 
@@ -312,9 +310,8 @@ def _gpt2_config(params, tokenizer) -> GPT2Config:
 
 
 def ground(action: Action, known: dict[int, str]) -> Action:
-    """Take each argument's name from the observation by its id: the policy writes the name and the
-    id as separate tokens and gets the id right far more often than the name (measured: most of its
-    early failures were a visible id with another object's name)."""
+    """Take each argument's name from the observation by its id: the id is the more reliable of the two tokens
+    the policy writes."""
     return Action(action.verb, tuple((known.get(i, n), i) for n, i in action.args))
 
 
@@ -325,11 +322,9 @@ class GroundedActionLogitsProcessor(LogitsProcessor):
     is a name from the prompt followed by an id the prompt gives that name, and end-of-action comes
     only once the verb has all its arguments. The policy still chooses the verb and which object;
     what it no longer has to learn is copying the id token that follows a name in a 200-token prompt
-    (held-out apartments have ids never seen in training). Measured on validation with the checkpoint
-    of the previous rendering: next-action top-1 0.33 -> 0.36 from this alone, so most errors were in
-    the choice of verb and object, not in the id.
-    Beam search sums log-probabilities and so prefers short sequences; without the arity rule it put
-    end-of-sequence after the first argument of `putin` more often than not.
+    (held-out apartments have ids never seen in training; docs/deviations.md, "Planner").
+    Beam search sums log-probabilities and so prefers short sequences: the arity rule keeps it from ending an
+    action before its last argument.
     """
 
     def __init__(
