@@ -5,7 +5,6 @@ to the built train split) -> write, check on the written files, publish -> metri
 The split files are written into a temporary directory beside `out_dir`, checked there
 (`check_splits`, which also replays every expert plan in the simulator), and only then moved
 into place in one step, so `out_dir` is either the complete new build or untouched.
-`build_episodes` is the same pipeline without Prefect (tests, notebooks).
 """
 
 from __future__ import annotations
@@ -181,35 +180,6 @@ def _builder(params: EpisodesParams):
     return apartments, held, SplitBuilder(params, apartments, held)
 
 
-def build_episodes(
-    params: EpisodesParams,
-    out_dir: str | Path = "data/episodes",
-    metrics_path: str | Path = "reports/episodes_metrics.json",
-) -> dict:
-    """The train/validation side of the stage pair without Prefect. Returns the metrics (also written)."""
-    _, held, builder = _builder(params)
-    splits = generate_all_splits(params, builder)
-    metrics = write_and_publish(splits, params, out_dir, held)
-    write_json(metrics, metrics_path)
-    return metrics
-
-
-def build_test_episodes(
-    params: EpisodesParams,
-    episodes_dir: str | Path = "data/episodes",
-    out_dir: str | Path = "data/test_episodes",
-    metrics_path: str | Path = "reports/test_episodes_metrics.json",
-) -> dict:
-    """The test side without Prefect: the three test splits from `test_seed`, checked against the built
-    train and validation splits in `episodes_dir`."""
-    _, held, builder = _builder(params)
-    built = load_splits(episodes_dir)
-    splits = generate_test_splits(params, builder, built)
-    metrics = write_and_publish(splits, params, out_dir, held, check_with=(episodes_dir,))
-    write_json(metrics, metrics_path)
-    return metrics
-
-
 # -- Prefect --------------------------------------------------------------------------------------
 # No caching and no result persistence: every artifact is a DVC out.
 _task = dict(cache_policy=NO_CACHE, persist_result=False, log_prints=False)
@@ -231,9 +201,7 @@ def write_and_publish_task(splits, params, out_dir, held, check_with=()):
 
 
 @flow(name="build-episodes", log_prints=False, persist_result=False, validate_parameters=False)
-def build_episodes_flow(
-    params: EpisodesParams, out_dir: str = "data/episodes", metrics_path: str = "reports/episodes_metrics.json"
-) -> dict:
+def build_episodes_flow(params: EpisodesParams, out_dir: str, metrics_path: str) -> dict:
     """Prefect flow of the build_episodes stage (train and validation); returns a summary for its timing record."""
     start = time.perf_counter()
     apartments, held, builder = load_apartments_task(params)
@@ -245,12 +213,7 @@ def build_episodes_flow(
 
 
 @flow(name="build-test-episodes", log_prints=False, persist_result=False, validate_parameters=False)
-def build_test_episodes_flow(
-    params: EpisodesParams,
-    episodes_dir: str = "data/episodes",
-    out_dir: str = "data/test_episodes",
-    metrics_path: str = "reports/test_episodes_metrics.json",
-) -> dict:
+def build_test_episodes_flow(params: EpisodesParams, episodes_dir: str, out_dir: str, metrics_path: str) -> dict:
     """Prefect flow of the build_test_episodes stage (the three test splits, from `test_seed`)."""
     start = time.perf_counter()
     apartments, held, builder = load_apartments_task(params)
