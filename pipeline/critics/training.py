@@ -1,8 +1,9 @@
 """Fine-tuning the critics with transformers' Trainer (paper §3.2, Table 1).
 
-- C_F, `train_feasibility_critic`: one logit, binary cross-entropy, on every synthesized row.
-- C_Q, `train_quality_critic`: one output, MSE, on the feasible rows only (expert 10, suboptimal 3-9).
-- DGAP's critic, `train_dgap_critic`: one output, MSE, on every row (0-10): feasibility and quality in one score.
+`train_critic(name, ...)` trains the critic `name` of the registry (pipeline.critics.base.CRITICS):
+- C_F (feasibility): one logit, binary cross-entropy, on every synthesized row.
+- C_Q (quality): one output, MSE, on the feasible rows only (expert 10, suboptimal 3-9).
+- DGAP's critic (dgap): one output, MSE, on every row (0-10): feasibility and quality in one score.
 
 Training packs the rows of one state as scoring does (`pipeline.critics.encoding.encode`); the loss is over all
 candidates of the batch (`pipeline.critics.network.CandidatePooledCritic`). The training curves go to dvclive's
@@ -377,39 +378,6 @@ def _best_step(trainer) -> int | None:
         return int(str(best).rsplit("-", 1)[1]) if best else None
     except (IndexError, ValueError):
         return None
-
-
-def train_feasibility_critic(
-    train_df: pd.DataFrame,
-    val_df: pd.DataFrame,
-    params: CriticTrainParams,
-    out_dir: str | Path,
-    curves_dir: str | Path | None = None,
-) -> dict:
-    """C_F: P(feasible) from one logit trained with BCE on every row (expert, suboptimal, hard negative)."""
-    return train_critic("feasibility", train_df, val_df, params, out_dir, curves_dir)
-
-
-def train_quality_critic(
-    train_df: pd.DataFrame,
-    val_df: pd.DataFrame,
-    params: CriticTrainParams,
-    out_dir: str | Path,
-    curves_dir: str | Path | None = None,
-) -> dict:
-    """C_Q: a 3-10 quality score regressed with MSE on the feasible rows only."""
-    return train_critic("quality", train_df, val_df, params, out_dir, curves_dir)
-
-
-def train_dgap_critic(
-    train_df: pd.DataFrame,
-    val_df: pd.DataFrame,
-    params: CriticTrainParams,
-    out_dir: str | Path,
-    curves_dir: str | Path | None = None,
-) -> dict:
-    """DGAP's single critic: one 0-10 score regressed with MSE on every row (feasibility and quality confounded)."""
-    return train_critic("dgap", train_df, val_df, params, out_dir, curves_dir)
 
 
 def load_critic_data(path: str | Path, what: str = "critic data") -> pd.DataFrame:

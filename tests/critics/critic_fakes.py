@@ -115,7 +115,7 @@ _TRAINED: dict = {}
 def trained_critics(tmp_path_factory) -> dict:
     """C_F, C_Q and DGAP trained once per test session on tiny synthetic data (about 15 s in all)."""
     if not _TRAINED:
-        from pipeline.critics.training import train_dgap_critic, train_feasibility_critic, train_quality_critic
+        from pipeline.critics.training import train_critic
 
         root = tmp_path_factory.mktemp("critics")
         backbone = tiny_backbone(root / "tiny_bert")
@@ -132,11 +132,11 @@ def trained_critics(tmp_path_factory) -> dict:
         try:
             # C_F with the default's per-verb balance, so the weighted loss runs through the Trainer too
             metas = {
-                "feasibility": train_feasibility_critic(
-                    train, val, params.model_copy(update={"class_balance": "verb"}), root / "cf"
+                "feasibility": train_critic(
+                    "feasibility", train, val, params.model_copy(update={"class_balance": "verb"}), root / "cf"
                 ),
-                "quality": train_quality_critic(train, val, params, root / "cq"),
-                "dgap": train_dgap_critic(train, val, params, root / "dgap"),
+                "quality": train_critic("quality", train, val, params, root / "cq"),
+                "dgap": train_critic("dgap", train, val, params, root / "dgap"),
             }
         finally:
             model.TRAIN_THREADS = threads

@@ -15,7 +15,7 @@ from pipeline.critics.training import (
     critic_rows,
     load_critic_data,
     sample_rows,
-    train_feasibility_critic,
+    train_critic,
 )
 from pipeline.text import ACTION_SEP, CRITIC_RENDERING_VERSION
 from tests.critics.critic_fakes import synthetic_frame, trained_critics
@@ -226,17 +226,17 @@ def test_bad_training_data(tmp_path, trained):
     params = trained["params"]
     good = trained["val"]
     with pytest.raises(CriticDataError, match="missing column"):
-        train_feasibility_critic(good.drop(columns=["score"]), good, params, tmp_path / "x")
+        train_critic("feasibility", good.drop(columns=["score"]), good, params, tmp_path / "x")
     with pytest.raises(CriticDataError, match="'feasible' must be 0/1"):
-        train_feasibility_critic(good.assign(feasible=2), good, params, tmp_path / "x")
+        train_critic("feasibility", good.assign(feasible=2), good, params, tmp_path / "x")
     with pytest.raises(CriticDataError, match="only one class"):
-        train_feasibility_critic(good[good.feasible == 1], good, params, tmp_path / "x")
+        train_critic("feasibility", good[good.feasible == 1], good, params, tmp_path / "x")
     with pytest.raises(FileNotFoundError, match="cannot be loaded offline"):
-        train_feasibility_critic(
-            good, good, params.model_copy(update={"backbone": str(tmp_path / "nope")}), tmp_path / "x"
+        train_critic(
+            "feasibility", good, good, params.model_copy(update={"backbone": str(tmp_path / "nope")}), tmp_path / "x"
         )
     with pytest.raises(ValueError, match="num_layers=5 exceeds"):
-        train_feasibility_critic(good, good, params.model_copy(update={"num_layers": 5}), tmp_path / "x")
+        train_critic("feasibility", good, good, params.model_copy(update={"num_layers": 5}), tmp_path / "x")
     assert not (tmp_path / "x").exists()
 
 

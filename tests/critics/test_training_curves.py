@@ -5,7 +5,7 @@ import json
 import pandas as pd
 
 from pipeline import reproducibility
-from pipeline.critics.training import _curve_name, train_quality_critic
+from pipeline.critics.training import _curve_name, train_critic
 from tests.critics.critic_fakes import synthetic_frame, tiny_backbone, tiny_params
 
 
@@ -24,8 +24,13 @@ def test_training_writes_loss_and_eval_curves_and_nothing_else(tmp_path, monkeyp
     monkeypatch.setenv("DVC_ROOT", str(repo))
     monkeypatch.setattr(reproducibility, "TRAIN_THREADS", 1)
     params = tiny_params(backbone, epochs=2.0, evals_per_epoch=2)
-    meta = train_quality_critic(
-        synthetic_frame(24, 0), synthetic_frame(8, 1, "validation"), params, tmp_path / "cq", curves_dir="curves"
+    meta = train_critic(
+        "quality",
+        synthetic_frame(24, 0),
+        synthetic_frame(8, 1, "validation"),
+        params,
+        tmp_path / "cq",
+        curves_dir="curves",
     )
 
     written = {str(p.relative_to(repo)) for p in repo.rglob("*") if p.is_file()}
