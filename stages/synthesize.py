@@ -10,12 +10,13 @@ from pipeline.orchestration import run_stage  # first: it sets Prefect's environ
 
 from pipeline import paths  # noqa: E402
 from pipeline.critics.flow import synthesize_flow  # noqa: E402
+from pipeline.tasks.generator import TEST_SPLITS  # noqa: E402
 
 SIDES = {
     "train": ("synthesize", ("train", "validation"), paths.EPISODES, paths.CRITIC_DATA, paths.SYNTHESIS_STATS),
     "test": (
         "synthesize_test",
-        ("in_distribution", "novel_scenes", "novel_tasks"),
+        TEST_SPLITS,
         paths.TEST_EPISODES,
         paths.CRITIC_TEST_DATA,
         paths.SYNTHESIS_TEST_STATS,

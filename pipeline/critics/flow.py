@@ -8,8 +8,7 @@ from prefect import flow
 
 from pipeline.config import CriticScoringParams, CriticTrainParams, SynthesisParams
 from pipeline.io import atomic_path, write_json, write_parquet
-
-SPLITS = ("train", "validation", "in_distribution", "novel_scenes", "novel_tasks")
+from pipeline.tasks.generator import SPLITS
 
 
 @flow(name="synthesize-critic-data", log_prints=False, persist_result=False)
