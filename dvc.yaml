@@ -307,6 +307,7 @@ stages:
       - &layer_cache pipeline/critics/layer_cache.py
       - &scorer pipeline/critics/scorer.py
       - &oracle pipeline/critics/oracle.py
+      - &expert_cache pipeline/critics/expert_cache.py
       - &expert pipeline/tasks/expert.py
       - data/episodes
       - data/critic_data
@@ -355,6 +356,7 @@ stages:
       - *layer_cache
       - *scorer
       - *oracle
+      - *expert_cache
       - *expert
       - data/episodes
       - data/test_episodes

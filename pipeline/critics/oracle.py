@@ -16,7 +16,8 @@ from pipeline.env.actions import Action
 from pipeline.env.environment import VirtualHomeEnv
 from pipeline.env.parser import ActionParseError, parse_action
 from pipeline.tasks.episode import Episode
-from pipeline.tasks.expert import ExpertError, expert_next_action, expert_plan_from
+from pipeline.tasks.expert import ExpertError
+from pipeline.critics.expert_cache import PLANS
 from pipeline.stop import DONE
 from pipeline.text import candidate_text
 
@@ -36,7 +37,7 @@ def steps_to_goal(episode: Episode, env: VirtualHomeEnv, action: Action | None) 
     try:
         if not env.step(action).executed:
             return math.inf
-        return 1.0 + len(expert_plan_from(episode, env))
+        return 1.0 + len(PLANS.plan_from(episode, env))
     except ExpertError:
         return math.inf
     finally:
@@ -68,9 +69,10 @@ def progress_label(
 def expert_action_or_none(episode: Episode, env: VirtualHomeEnv) -> Action | None:
     """The expert's next action from the state `env` is in (None: the goal holds, or the expert cannot plan)."""
     try:
-        return expert_next_action(episode, env)
+        plan = PLANS.plan_from(episode, env)
     except ExpertError:
         return None
+    return parse_action(plan[0]) if plan else None
 
 
 _UNPARSABLE = object()
