@@ -189,7 +189,7 @@ stages:
       - reports/synthesis_test_stats.json:
           cache: false
 
-  train_critic:  # one stage per critic of pipeline/critics/base.py's CRITICS: train_critic@cf, @cq, @dgap, @cq_progress
+  train_critic:  # one stage per critic of pipeline/critics/base.py's CRITICS: train_critic@cf, @cq, @dgap
     foreach:  # <short>: the critic's name (the script's argument) and its params section
       cf:
         critic: feasibility
@@ -200,9 +200,6 @@ stages:
       dgap:
         critic: dgap
         params: critics.dgap
-      cq_progress:  # ours: C_Q on the progress_score labels, with C_Q's params
-        critic: quality_progress
-        params: critics.quality
     do:
       cmd: python stages/train_critic.py ${item.critic}
       deps:
@@ -274,7 +271,6 @@ stages:
       - models/cf
       - models/cq
       - models/dgap
-      - models/cq_progress
     params:
       - critics.scoring
     metrics:
@@ -361,7 +357,6 @@ stages:
       - models/planner
       - models/cf
       - models/cq
-      - models/cq_progress
       - models/dgap
       - models/program_writer
       - reports/tuning.json
@@ -467,13 +462,6 @@ plots:
       y:
         reports/training/cq/plots/metrics/eval/mse.tsv: mse
         reports/training/cq/plots/metrics/eval/spearman.tsv: spearman
-  - cq_progress_loss:
-      title: C_Q (progress labels) loss (train, validation)
-      x: step
-      y_label: loss
-      y:
-        reports/training/cq_progress/plots/metrics/train/loss.tsv: loss
-        reports/training/cq_progress/plots/metrics/eval/loss.tsv: loss
   - dgap_loss:
       title: DGAP loss (train, validation)
       x: step

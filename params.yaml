@@ -189,7 +189,6 @@ evaluation:
   - ddcg_no_cf
   - ddcg_no_cq
   - ddcg_no_sim
-  - ddcg_cq_progress  # ours: C_Q trained on progress labels (train_critic@cq_progress)
   - ddcg_oracle  # ours, an upper bound: the simulator as C_F, progress labels as C_Q
   - ddcg_oracle_cf  # ours: the simulator as C_F, the learned C_Q
   - ddcg_oracle_cq  # ours: the learned C_F, progress labels as C_Q

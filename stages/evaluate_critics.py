@@ -1,6 +1,5 @@
 """DVC stage: held-out critic quality (C_F accuracy/F1/AUROC; C_Q and DGAP MSE, Spearman, expert_top1) on
-validation and the three test splits; the C_Q on progress labels against its own labels (`cq_progress`).
-Metrics: reports/critic_metrics.json."""
+validation and the three test splits. Metrics: reports/critic_metrics.json."""
 
 from pipeline.orchestration import run_stage  # first: it sets Prefect's environment before Prefect is imported
 

@@ -22,7 +22,7 @@ def body(p):
         list(TEST_SPLITS),
         paths.TEST_EPISODES,  # built by build_test_episodes from episodes.test_seed
         paths.PLANNER,
-        critic_dirs(),  # ddcg_cq_progress's C_Q too
+        critic_dirs(),
         paths.TUNING,
         records,
         program_writer_dir=paths.PROGRAM_WRITER,

@@ -1,32 +1,26 @@
 """DVC stages train_critic@<short> (dvc.yaml's foreach, one per entry of pipeline.critics.base.CRITICS):
-`python stages/train_critic.py <critic>`, e.g. `quality_progress`, the C_Q trained with `critics.quality` on the
-`progress_score` labels. Outs: the critic's model_dir, train_report and curves_dir."""
+`python stages/train_critic.py <critic>`, e.g. `quality`, C_Q trained with `critics.quality`.
+Outs: the critic's model_dir, train_report and curves_dir."""
 
 import sys
-import tempfile
 
 from pipeline.orchestration import run_stage  # first: it sets Prefect's environment before Prefect is imported
 
 from pipeline import paths  # noqa: E402
-from pipeline.critics.base import CRITICS, kind_spec  # noqa: E402
+from pipeline.critics.base import CRITICS  # noqa: E402
 from pipeline.critics.flow import train_critic_flow  # noqa: E402
-from pipeline.critics.synthesis import copy_with_label  # noqa: E402
 
 
 def body(p, name: str) -> dict:
     spec = CRITICS[name]
-    with tempfile.TemporaryDirectory(prefix=f"critic-data-{spec.short}-") as tmp:
-        # a critic whose labels are not its kind's own column trains on a copy holding them in that column
-        own = kind_spec(spec.kind).label_column == spec.label_column
-        data = paths.CRITIC_DATA if own else str(copy_with_label(paths.CRITIC_DATA, spec.label_column, tmp))
-        return train_critic_flow(
-            spec.kind,
-            p.critics.train_params(spec.params),
-            data,
-            spec.model_dir,
-            spec.train_report,
-            spec.curves_dir,
-        )
+    return train_critic_flow(
+        spec.kind,
+        p.critics.train_params(spec.params),
+        paths.CRITIC_DATA,
+        spec.model_dir,
+        spec.train_report,
+        spec.curves_dir,
+    )
 
 
 if __name__ == "__main__":

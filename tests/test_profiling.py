@@ -169,7 +169,7 @@ def test_stage_order_and_commands_of_dvc_yaml():
     argv = profiled_command(by_name["train_critic@cf"].cmd, "/tmp/x.prof", python="py")
     assert argv == ["py", "-m", "cProfile", "-o", "/tmp/x.prof", "stages/train_critic.py", "feasibility"]
     assert upstream(stages, {"train_critic@cf"}) == {"train_critic@cf", "synthesize", "train_planner", "build_episodes"}
-    assert {"build_test_episodes", "synthesize_test", "train_critic@cq_progress"} <= upstream(
+    assert {"build_test_episodes", "synthesize_test", "train_critic@cq", "train_critic@dgap"} <= upstream(
         stages, {"evaluate_critics"}
     )
 

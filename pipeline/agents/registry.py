@@ -23,7 +23,6 @@ METHODS = (
     "ddcg_no_cf",
     "ddcg_no_cq",
     "ddcg_no_sim",
-    "ddcg_cq_progress",  # ours: C_Q trained on progress labels (models/cq_progress)
     "ddcg_oracle",  # ours, an upper bound: the simulator's verdict as C_F, the progress label as C_Q
     "ddcg_oracle_cf",  # ours: the oracle as C_F, the learned C_Q
     "ddcg_oracle_cq",  # ours: the learned C_F, the oracle as C_Q
@@ -63,10 +62,9 @@ def make_agent(
 ) -> Agent:
     """Build one agent.
 
-    planner: a pipeline.planners.base.Planner. critics: {'feasibility': C_F, 'quality': C_Q,
-    'quality_progress': C_Q on progress labels, 'dgap': DGAP's regressor}, only those the method uses are
-    required (pipeline.critics.base.CRITICS' `agents`: ddcg_oracle uses none, ddcg_oracle_cf C_Q only,
-    ddcg_oracle_cq C_F only: the oracle is built here). params: the evaluation
+    planner: a pipeline.planners.base.Planner. critics: {'feasibility': C_F, 'quality': C_Q, 'dgap': DGAP's
+    regressor}, only those the method uses are required (pipeline.critics.base.CRITICS' `agents`: ddcg_oracle
+    uses none, ddcg_oracle_cf C_Q only, ddcg_oracle_cq C_F only: the oracle is built here). params: the evaluation
     section (pipeline.config.EvaluationParams) or the whole Params: candidate_budget, fallback,
     selection, sim_feedback, feasibility_threshold; planner_timeout_s where present; num_candidates (a proposal
     round's width) from params.planner when the whole Params is given (else n_candidates, default 4).
@@ -152,15 +150,6 @@ def make_agent(
             cq=None if oracle_cq else _critic(critics, "quality", method),
             **ddcg_kw,
         )
-    if method == "ddcg_cq_progress":
-        agent = DDCGAgent(
-            planner,
-            _critic(critics, "feasibility", method),
-            _critic(critics, "quality_progress", method),
-            **ddcg_kw,
-        )
-        agent.method = method
-        return agent
     use_cf, use_cq = "feasibility" in reads(method), "quality" in reads(method)
     if method == "ddcg_no_sim":  # DDCG on the critics' feedback alone: the simulator's failures are not read
         guided["sim_feedback"] = False

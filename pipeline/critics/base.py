@@ -10,7 +10,7 @@ tests/critics/test_registry.py checks that dvc.yaml and these consumers agree wi
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Literal, Protocol
 
 import numpy as np
@@ -31,7 +31,8 @@ class QualityCritic(Protocol):
 @dataclass(frozen=True)
 class CriticSpec:
     """One trained critic. `name` keys it in `critics` dicts, params and the agents; `kind` is what its model
-    learns (stored as critic_meta.json's "kind"): critics of one kind share loss, rows, output and scaling."""
+    learns (stored as critic_meta.json's "kind"): critics of one kind share label column, loss, rows, output and
+    scaling."""
 
     name: str
     kind: str
@@ -65,23 +66,6 @@ class CriticSpec:
         return f"reports/training/{self.short}"  # dvclive's files, the stage's plots
 
 
-_QUALITY = CriticSpec(
-    name="quality",
-    kind="quality",
-    short="cq",
-    label_column="score",
-    rows="feasible",  # expert 10, suboptimal 3-9
-    loss="mse",
-    output="score",
-    scorer="QualityScorer",
-    label_center=6.5,
-    label_scale=3.5,
-    params="quality",
-    agents=("ddcg", "ddcg_no_cf", "ddcg_no_sim", "ddcg_oracle_cf"),
-    tune=True,
-    aliases=("cq", "c_q"),
-)
-
 CRITICS: dict[str, CriticSpec] = {
     s.name: s
     for s in (
@@ -97,11 +81,26 @@ CRITICS: dict[str, CriticSpec] = {
             label_center=0.0,
             label_scale=1.0,
             params="feasibility",
-            agents=("ddcg", "ddcg_no_cq", "ddcg_no_sim", "ddcg_cq_progress", "ddcg_oracle_cq"),
+            agents=("ddcg", "ddcg_no_cq", "ddcg_no_sim", "ddcg_oracle_cq"),
             tune=True,
             aliases=("cf", "c_f"),
         ),
-        _QUALITY,
+        CriticSpec(
+            name="quality",
+            kind="quality",
+            short="cq",
+            label_column="score",
+            rows="feasible",  # expert 10, suboptimal 3-9
+            loss="mse",
+            output="score",
+            scorer="QualityScorer",
+            label_center=6.5,
+            label_scale=3.5,
+            params="quality",
+            agents=("ddcg", "ddcg_no_cf", "ddcg_no_sim", "ddcg_oracle_cf"),
+            tune=True,
+            aliases=("cq", "c_q"),
+        ),
         CriticSpec(
             name="dgap",
             kind="dgap",
@@ -116,16 +115,6 @@ CRITICS: dict[str, CriticSpec] = {
             params="dgap",
             agents=("dgap",),
             tune=True,
-        ),
-        # ours: C_Q trained on the progress labels, with C_Q's params; it uses C_Q's tuned tau
-        replace(
-            _QUALITY,
-            name="quality_progress",
-            short="cq_progress",
-            label_column="progress_score",
-            agents=("ddcg_cq_progress",),
-            tune=False,
-            aliases=("cq_progress",),
         ),
     )
 }

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pipeline.critics.base import CRITICS, CriticSpec, kind_spec
+from pipeline.critics.base import CRITICS, CriticSpec
 from pipeline.critics.metric_modules import feasibility_metrics, load_metric, regression_metrics
 from pipeline.critics.training import check_frame
 from pipeline.critics.scorer import load_critic
@@ -185,8 +185,8 @@ def evaluate_critics(
 ) -> dict:
     """Metrics of each critic of `model_dirs` ({name of pipeline.critics.base.CRITICS: its directory}, a None
     directory is skipped) on each split, under the critic's `short` name; JSON-able (None for undefined).
-    A critic is scored against its own label column (the progress C_Q against `progress_score`) on its `rows`;
-    one trained on every row is also scored on the feasible rows alone (`feasible_rows`).
+    A critic is scored on its `rows`; one trained on every row is also scored on the feasible rows alone
+    (`feasible_rows`).
     `load` turns a critic directory into its scorer (default: `load_critic` with `batch_size`, `quantize`)."""
     load = load or (lambda p: load_critic(p, batch_size=batch_size, quantize=quantize))
     unknown = sorted(set(model_dirs) - set(CRITICS))
@@ -226,18 +226,13 @@ def evaluate_critics(
 
 
 def _evaluate(spec: CriticSpec, critic, df: pd.DataFrame, threshold: float) -> dict:
-    """One critic's metrics on one split: its rows, its label column as the kind's own."""
+    """One critic's metrics on one split, on its rows."""
     if spec.output == "p_feasible":
         return evaluate_feasibility(critic, df, threshold)
-    own = kind_spec(spec.kind).label_column
-
-    def labelled(rows: pd.DataFrame) -> pd.DataFrame:
-        return rows if spec.label_column == own else rows.assign(**{own: rows[spec.label_column]})
-
     feasible = df[df["feasible"] == 1]
-    res = evaluate_regressor(critic, labelled(feasible if spec.rows == "feasible" else df))
+    res = evaluate_regressor(critic, feasible if spec.rows == "feasible" else df)
     if spec.rows == "all":
-        res["feasible_rows"] = evaluate_regressor(critic, labelled(feasible))
+        res["feasible_rows"] = evaluate_regressor(critic, feasible)
     return res
 
 

@@ -1,9 +1,9 @@
 """Progress labels and oracle critics, from the simulator and the expert (ours, not in the paper).
 
 `progress_label` scores a candidate by the steps it costs on the way to the goal against the expert's action,
-both simulated from the same state with `expert_plan_from` planning the rest. The synthesis writes it as the
-`progress_score` column (the C_Q of `train_critic@cq_progress`); `OracleCritics` computes it online, with the
-simulator's verdict as C_F, for the `ddcg_oracle` upper bound.
+both simulated from the same state with `expert_plan_from` planning the rest. `OracleCritics` computes it online,
+with the simulator's verdict as C_F, for the `ddcg_oracle` upper bound and its split per critic (`ddcg_oracle_cf`,
+`ddcg_oracle_cq`).
 """
 
 from __future__ import annotations

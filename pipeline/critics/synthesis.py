@@ -9,10 +9,6 @@
 The paper assumes beam candidates are feasible; we check and count the ones that are not. The stop signal has no
 rows: an episode ends when its goal holds or at the step limit (`pipeline.agents.base.EPISODE_END`), so no
 critic ever judges a stop, and the beam is asked without it.
-
-Every row also carries `progress_score` (ours): the same 10 and below-3 labels, and for suboptimal rows
-`pipeline.critics.oracle.progress_label`, from the steps the candidate costs on the way to the goal against the
-expert's action. `score` (the paper's labels) trains C_Q; `progress_score` trains `train_critic@cq_progress`.
 """
 
 from __future__ import annotations
@@ -20,7 +16,6 @@ from __future__ import annotations
 import random
 from collections import Counter
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -29,15 +24,12 @@ from tqdm import tqdm
 from pipeline.env.actions import PUT_VERBS, Action
 from pipeline.env.environment import VirtualHomeEnv
 from pipeline.env.observation import Observation
-from pipeline.critics.oracle import expert_action_or_none, progress_label, steps_to_goal
 from pipeline.tasks.episode import Episode
 from pipeline.tasks.replay import ExpertStep, expert_steps
 from pipeline.env.parser import ActionParseError, parse_action
-from pipeline.io import read_parquet, write_parquet
 from pipeline.text import render_critic_input, short_action
 
-COLUMNS = ["text", "feasible", "score", "progress_score", "kind", "perturbation", "episode_id", "split", "action"]
-LABEL_COLUMNS = ("score", "progress_score")  # a C_Q trains on one: the paper's similarity labels, or progress
+COLUMNS = ["text", "feasible", "score", "kind", "perturbation", "episode_id", "split", "action"]
 
 
 def natural(action: Action | None) -> str:
@@ -360,12 +352,11 @@ def undo_candidates(
 
 @dataclass
 class ExpertState:
-    """An expert state that gets rows; `expert_steps_at`: the expert's steps_to_goal by the `done` leading there."""
+    """An expert state that gets rows."""
 
     step: ExpertStep
     split: str
     classes: set[str]
-    expert_steps_at: dict = field(default_factory=dict)
 
 
 def choose_states(episodes: list[Episode], max_states: int | None, rng: random.Random) -> set[tuple[str, int]]:
@@ -386,9 +377,8 @@ def critic_row(
     observation: Observation | None = None,
     action: Action | None = None,
     done: tuple[str, ...] = (),
-    progress_score: float | None = None,
 ) -> dict:
-    """A row of `COLUMNS`, judged in `observation` (default: the state's) after `done`; progress_score None: score."""
+    """A row of `COLUMNS`, judged in `observation` (default: the state's) after `done`."""
     step = state.step
     obs = step.observation if observation is None else observation
     return {
@@ -397,28 +387,12 @@ def critic_row(
         ),
         "feasible": feasible,
         "score": float(score),
-        "progress_score": float(score if progress_score is None else progress_score),
         "kind": kind,
         "perturbation": perturbation,
         "episode_id": step.episode.episode_id,
         "split": state.split,
         "action": text_action,
     }
-
-
-def progress_of(state: ExpertState, candidate: Action | None, done: tuple[str, ...] = ()) -> float:
-    """progress_label of a feasible candidate at the state after `done` (executed from this one)."""
-    env, ep = state.step.env, state.step.episode
-    snap = env.state
-    try:
-        for line in done:
-            env.step(line)
-        exp = state.step.action if not done else expert_action_or_none(ep, env)
-        if done not in state.expert_steps_at:
-            state.expert_steps_at[done] = steps_to_goal(ep, env, exp)
-        return progress_label(ep, env, candidate, exp, state.expert_steps_at[done])
-    finally:
-        env.restore(snap)
 
 
 def undo_rows(state: ExpertState) -> tuple[list[dict], set[Action]]:
@@ -437,7 +411,6 @@ def undo_rows(state: ExpertState) -> tuple[list[dict], set[Action]]:
             observation=judged_obs,
             action=a,
             done=done,
-            progress_score=progress_of(state, a, done),
         )
         for pert, a, judged_obs, done in undo
     ]
@@ -527,7 +500,6 @@ def similarity_rows(state: ExpertState, pool: list[tuple[str, Action]], similari
             "suboptimal",
             src,
             action=a,
-            progress_score=progress_of(state, a),
         )
         for (src, a), sim in zip(pool, sims)
     ]
@@ -569,10 +541,7 @@ def synthesize(
 ) -> tuple[pd.DataFrame, SynthesisStats]:
     """Critic rows for one split. `planner` (optional) supplies beam candidates for the suboptimal part.
 
-    Right after a put, taking the object back (`undo_candidates`) is a suboptimal row at the band's floor.
-
-    `progress_score` is each suboptimal row's `progress_label` against the expert's action at the state it is judged
-    in (in a branch: the expert's next action there); expert and hard negative rows keep their `score`."""
+    Right after a put, taking the object back (`undo_candidates`) is a suboptimal row at the band's floor."""
     rng = random.Random(f"{seed}-{split}")
     similarity = similarity or SentenceSimilarity()
     stats = SynthesisStats()
@@ -601,21 +570,3 @@ def synthesize(
             )
     bar.close()
     return pd.DataFrame(rows, columns=COLUMNS), stats
-
-
-def copy_with_label(src_dir: str | Path, column: str, dst_dir: str | Path, splits=("train", "validation")) -> Path:
-    """The critic data of `splits` from `src_dir` into `dst_dir`, with `column` (one of LABEL_COLUMNS) as `score`,
-    the column the critics' training reads: how `train_critic@cq_progress` trains C_Q on `progress_score`."""
-    if column not in LABEL_COLUMNS:
-        raise ValueError(f"label column must be one of {LABEL_COLUMNS}, got {column!r}")
-    dst = Path(dst_dir)
-    dst.mkdir(parents=True, exist_ok=True)
-    for split in splits:
-        src = Path(src_dir) / f"{split}.parquet"
-        df = read_parquet(src, f"{split} critic data")
-        if column not in df.columns:
-            raise ValueError(
-                f"{src}: no {column!r} column (written by an older synthesis: rerun `dvc repro synthesize`)"
-            )
-        write_parquet(df.assign(score=df[column]), dst / f"{split}.parquet")
-    return dst

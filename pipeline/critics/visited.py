@@ -19,7 +19,6 @@ from dataclasses import replace
 import pandas as pd
 from tqdm import tqdm
 
-from pipeline.critics.oracle import progress_label, steps_to_goal
 from pipeline.critics.synthesis import COLUMNS, SentenceSimilarity, natural, similarity_score
 from pipeline.env.environment import VirtualHomeEnv
 from pipeline.tasks.episode import Episode
@@ -65,9 +64,8 @@ def visited_rows(
                 continue
             ctx = replace(visited.context, allow_stop=False)
             proposed = [c for c in planner.propose(ctx, candidates) if c.action is not None or c.text.strip()]
-            expert_steps = steps_to_goal(ep, env, expert)
 
-            def add(action_text, action, feasible, score, kind, progress_score=None):
+            def add(action_text, action, feasible, score, kind):
                 text = render_critic_input(ep.goal_text, ctx.observation, ctx.history, action_text, classes, action)
                 if text in seen:
                     return
@@ -77,7 +75,6 @@ def visited_rows(
                         "text": text,
                         "feasible": feasible,
                         "score": float(score),
-                        "progress_score": float(score if progress_score is None else progress_score),
                         "kind": kind,
                         "perturbation": VISITED,
                         "episode_id": ep.episode_id,
@@ -92,14 +89,7 @@ def visited_rows(
             if feasible:
                 sims = similarity(natural(expert), [natural(a) for a in feasible])
                 for a, sim in zip(feasible, sims):
-                    add(
-                        short_action(a),
-                        a,
-                        1,
-                        similarity_score(float(sim)),
-                        "suboptimal",
-                        progress_label(ep, env, a, expert, expert_steps),
-                    )
+                    add(short_action(a), a, 1, similarity_score(float(sim)), "suboptimal")
             for c in proposed:
                 if c.action is None:
                     add(c.text.strip(), None, 0, 0.0, "hard_negative")

@@ -36,7 +36,6 @@ NAMES = {
     "ddcg_no_cf": "w/o C_F",
     "ddcg_no_cq": "w/o C_Q",
     "ddcg_no_sim": "w/o simulator feedback (ours, not in the paper)",
-    "ddcg_cq_progress": "DDCG, C_Q on progress labels (ours)",
     "ddcg_oracle": "DDCG, oracle critics (ours, an upper bound)",
     "ddcg_oracle_cf": "DDCG, oracle C_F + learned C_Q (ours)",
     "ddcg_oracle_cq": "DDCG, learned C_F + oracle C_Q (ours)",

@@ -35,7 +35,6 @@ def test_every_method_reaches_the_goal_with_a_perfect_planner(episode, method):
         "feasibility": TruthFeasibility(env),
         "quality": TableQuality(default=9.0),
         "dgap": TableQuality(default=9.0),
-        "quality_progress": TableQuality(default=9.0),
     }
     agent = make_agent(method, ScriptedPlanner(), critics, ev_params(), tau=7.0, beta=1.0)
     rec = rollout(episode, agent, max_steps=70, seed=0, env=env)

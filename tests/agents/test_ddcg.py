@@ -273,24 +273,3 @@ def test_make_agent_requires_the_critics_a_method_uses():
     )
     with pytest.raises(ValueError, match="unknown method"):
         make_agent("gpt5", ScriptedPlanner(), {}, ev_params())
-
-
-def test_ddcg_cq_progress_is_ddcg_with_the_progress_trained_cq(episode):
-    """ddcg_cq_progress: C_F as DDCG's, C_Q from critics['quality_progress'] (models/cq_progress); never 'quality'."""
-    env = VirtualHomeEnv()
-    progress = TableQuality(default=9.0)
-    critics = {"feasibility": TruthFeasibility(env), "quality": TableQuality(default=0.0), "quality_progress": progress}
-    agent = make_agent("ddcg_cq_progress", ScriptedPlanner(), critics, ev_params(), tau=7.0, beta=1.0)
-    assert isinstance(agent, DDCGAgent) and agent.method == "ddcg_cq_progress" and agent.cq is progress
-    rec = rollout(episode, agent, max_steps=20, seed=0, env=env)
-    assert rec.success and rec.method == "ddcg_cq_progress" and progress.calls == len(EXPERT)
-    assert critics["quality"].calls == 0
-    with pytest.raises(ValueError, match="quality_progress"):
-        make_agent(
-            "ddcg_cq_progress",
-            ScriptedPlanner(),
-            {"feasibility": TruthFeasibility(env)},
-            ev_params(),
-            tau=7.0,
-            beta=1.0,
-        )

@@ -52,7 +52,6 @@ def _critics(env, quality=None):
         "feasibility": Recording(StopHatingFeasibility(env)),
         "quality": Recording(quality or TableQuality({"done": 0.0}, default=9.0)),
         "dgap": Recording(quality or TableQuality({"done": 0.0}, default=9.0)),
-        "quality_progress": Recording(quality or TableQuality({"done": 0.0}, default=9.0)),
     }
 
 
@@ -157,7 +156,6 @@ GUIDED = (
     "ddcg_no_cf",
     "ddcg_no_cq",
     "ddcg_no_sim",
-    "ddcg_cq_progress",
     "ddcg_oracle",
 )
 
@@ -167,7 +165,7 @@ GUIDED = (
 def test_no_method_considers_more_distinct_candidates_than_the_budget_in_a_step(episode, method, budget):
     """Every proposal is new and nothing passes: each guided method uses its whole budget in a step (Inner
     Monologue once something has failed) and never more; the records count what it considered."""
-    critics = {k: Nothing() for k in ("feasibility", "quality", "quality_progress", "dgap")}
+    critics = {k: Nothing() for k in ("feasibility", "quality", "dgap")}
     planner = FreshPlanner()
     agent = _make(method, planner, critics, n_candidates=2, params={"candidate_budget": budget})
     rec = rollout(episode, agent, max_steps=3, seed=0)

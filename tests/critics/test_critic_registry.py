@@ -69,7 +69,7 @@ def test_each_kind_is_defined_by_the_entry_named_after_it():
     for s in CRITICS.values():
         own = kind_spec(s.kind)
         assert own.name == own.kind == s.kind
-        same = ("rows", "loss", "output", "scorer", "label_center", "label_scale")
+        same = ("label_column", "rows", "loss", "output", "scorer", "label_center", "label_scale")
         assert {f: getattr(s, f) for f in same} == {f: getattr(own, f) for f in same}, s.name
     shorts = [s.short for s in CRITICS.values()]
     keys = [k for s in CRITICS.values() for k in (s.name, *s.aliases)]
@@ -80,20 +80,20 @@ def test_each_kind_is_defined_by_the_entry_named_after_it():
 
 def test_the_identities_the_stages_and_reports_have_always_had():
     # dvc.lock's outs and the records' run keys (the critic_dirs of the tune and evaluate specs) depend on these
-    assert critic_dirs(tune=True) == {"feasibility": "models/cf", "quality": "models/cq", "dgap": "models/dgap"}
-    assert critic_dirs() == {**critic_dirs(tune=True), "quality_progress": "models/cq_progress"}
-    q = CRITICS["quality_progress"]
+    assert (
+        critic_dirs(tune=True)
+        == critic_dirs()
+        == {"feasibility": "models/cf", "quality": "models/cq", "dgap": "models/dgap"}
+    )
+    q = CRITICS["quality"]
     assert (q.kind, q.label_column, q.params, q.train_report) == (
         "quality",
-        "progress_score",
+        "score",
         "quality",
-        "reports/critic_cq_progress_train.json",
+        "reports/critic_cq_train.json",
     )
     assert [CRITICS[n].label_center for n in ("feasibility", "quality", "dgap")] == [0.0, 6.5, 5.0]
-    assert reads("ddcg") == ("feasibility", "quality") and reads("ddcg_cq_progress") == (
-        "feasibility",
-        "quality_progress",
-    )
+    assert reads("ddcg") == ("feasibility", "quality") and reads("ddcg_oracle_cq") == ("feasibility",)
     assert reads("ddcg_oracle") == () and reads("dgap") == ("dgap",) and reads("ddcg_no_cf") == ("quality",)
 
 
@@ -110,7 +110,7 @@ def test_dvc_yamls_training_stages_are_the_registrys():
         assert _paths(st["plots"]) == [f"{s.curves_dir}/plots/metrics"]
         assert s.params in CriticsParams.model_fields
     # the old stage names are gone from the DAG
-    assert not {"train_cf", "train_cq", "train_cq_progress", "train_dgap"} & set(STAGES)
+    assert not {"train_cf", "train_cq", "train_dgap"} & set(STAGES)
 
 
 def test_the_stages_that_load_critics_depend_on_their_directories():

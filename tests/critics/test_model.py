@@ -279,14 +279,6 @@ def test_rank_loss_is_for_the_regression_critics_only():
     assert default_params(critics={"preset": "table1"}).critics.train_params("quality").rank_loss_weight == 0.0
 
 
-def test_progress_critic_is_scored_against_its_own_labels(trained):
-    # progress labels in the reverse order of the similarity ones: the C_Q trained on similarity must rank
-    # them backwards, so a report that read `score` instead of `progress_score` would show a positive rho
-    test = trained["test"].assign(progress_score=lambda d: 10.0 - d["score"])
-    report = evaluate_critics({"quality": trained["cq"], "quality_progress": trained["cq"]}, {"novel_scenes": test})
-    entry = report["splits"]["novel_scenes"]
-    assert entry["cq_progress"]["n"] == int((test.feasible == 1).sum())
-    assert entry["cq"]["spearman"] > 0.5 and entry["cq_progress"]["spearman"] < -0.5
-    assert set(report["critics"]) == {"cq", "cq_progress"}
-    with pytest.raises(ValueError, match="expected a quality critic"):
-        evaluate_critics({"quality_progress": trained["cf"]}, {"novel_scenes": test})
+def test_a_critic_directory_of_another_kind_is_refused(trained):
+    with pytest.raises(ValueError, match="expected a quality critic, found kind 'feasibility'"):
+        evaluate_critics({"quality": trained["cf"]}, {"novel_scenes": trained["test"]})

@@ -225,32 +225,14 @@ def test_taking_back_what_was_just_put_is_a_feasible_row_at_the_floor(similarity
             assert found == []
 
 
-def test_progress_labels_beside_the_similarity_labels(data):
-    """`progress_score`: the expert's 10 and the negatives' labels as in `score`; suboptimal rows in the band, by
-    the steps they cost (pipeline.critics.oracle); a stop before the goal and an undo at the episode's end at 3."""
-    _, (df, _) = data
-    assert list(df.columns[:4]) == ["text", "feasible", "score", "progress_score"]
-    keep = df[df.kind != "suboptimal"]
-    assert (keep.progress_score == keep.score).all()
-    sub = df[df.kind == "suboptimal"]
-    assert sub.progress_score.between(3, 9).all() and set(sub.progress_score) <= {3.0, 6.0, 9.0}
-    assert (sub[sub.action == "done"].progress_score == 3.0).all()
-    assert sub.progress_score.nunique() > 1  # the label tells the rows apart
-
-
-def test_copy_with_label_puts_the_chosen_column_in_score(data, tmp_path):
-    from pipeline.critics.synthesis import copy_with_label
-    from pipeline.io import read_parquet, write_parquet
+def test_each_row_has_one_label_the_papers(data):
+    """The rows carry the simulator's verdict and the paper's label (`score`) and no other label column; the
+    frame is what the critics' training reads."""
+    from pipeline.critics.synthesis import COLUMNS
+    from pipeline.critics.training import check_frame
 
     _, (df, _) = data
-    src = tmp_path / "src"
-    for split in ("train", "validation"):
-        write_parquet(df, src / f"{split}.parquet")
-    out = copy_with_label(src, "progress_score", tmp_path / "dst")
-    got = read_parquet(out / "train.parquet")
-    assert got.score.tolist() == df.progress_score.tolist() and got.text.tolist() == df.text.tolist()
-    with pytest.raises(ValueError, match="label column"):
-        copy_with_label(src, "feasible", tmp_path / "bad")
-    write_parquet(df.drop(columns="progress_score"), src / "train.parquet")
-    with pytest.raises(ValueError, match="rerun"):
-        copy_with_label(src, "progress_score", tmp_path / "old")
+    assert list(df.columns) == COLUMNS
+    assert COLUMNS == ["text", "feasible", "score", "kind", "perturbation", "episode_id", "split", "action"]
+    check_frame(df, "synthesized rows")
+    assert df.score.between(0, 10).all() and not df.isna().any().any()

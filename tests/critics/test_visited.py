@@ -4,6 +4,7 @@ state (pipeline.critics.visited)."""
 import numpy as np
 
 from pipeline.agents.visits import visited_states
+from pipeline.critics.synthesis import COLUMNS
 from pipeline.critics.visited import VISITED, visited_rows
 from pipeline.env.parser import parse_action
 from pipeline.planners.base import Candidate
@@ -47,6 +48,7 @@ def test_visited_rows_are_labelled_from_the_state_they_were_judged_in():
         [ep], planner, visit=visited_states, max_steps=4, candidates=4, similarity=flat_similarity, progress=False
     )
     assert planner.allow_stop and not any(planner.allow_stop)
+    assert list(df.columns) == COLUMNS  # the synthesized rows' columns: the flow concatenates the two
     assert (df.perturbation == VISITED).all() and not df.text.duplicated().any()
     # replay the script's executed prefix: each state's expert row is the expert's next action from there
     env, _ = ep.make_env()

@@ -25,7 +25,6 @@ def fake_components(monkeypatch):
             {
                 "feasibility": ConstantCritic(),
                 "quality": ConstantCritic(),
-                "quality_progress": ConstantCritic(),
                 "dgap": ConstantCritic(),
             },
         ),

@@ -195,11 +195,10 @@ def test_step_limit_grows_with_the_expert_plan(tmp_path, episodes, fake_componen
 
 
 def test_every_ablation_runs_through_the_runner(tmp_path, episodes, fake_components):
-    """Table 3's rows, ours included: ddcg_cq_progress takes critics['quality_progress'] (models/cq_progress in the
-    ablations stage), ddcg_oracle builds its critics from the simulator."""
+    """Table 3's rows, ours included: the ddcg_oracle rows build their oracle critics from the simulator."""
     from pipeline.methods import ABLATIONS
 
-    assert {"ddcg_cq_progress", "ddcg_oracle"} <= set(ABLATIONS)
+    assert {"ddcg_no_sim", "ddcg_oracle", "ddcg_oracle_cf", "ddcg_oracle_cq"} <= set(ABLATIONS)
     paths = run_jobs([(m, "test") for m in ABLATIONS], episodes, SPEC, tmp_path, task_runner="sequential")
     for (method, _), path in paths.items():
         recs = read_records(path)

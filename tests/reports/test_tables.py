@@ -78,16 +78,16 @@ def test_tables_and_plots_written(tmp_path):
 def test_table3_has_our_rows_with_no_paper_numbers(tmp_path):
     records = {
         **RECORDS,
-        ("ddcg_cq_progress", "in_distribution"): [rec("a", True, 4, 4), rec("b", True, 5, 5)],
+        ("ddcg_oracle_cq", "in_distribution"): [rec("a", True, 4, 4), rec("b", False, 5, 5)],
         ("ddcg_oracle", "in_distribution"): [rec("a", True, 3, 3), rec("b", True, 4, 4)],
     }
     write_tables(records, "Ours: test provenance.", tmp_path)
     t3 = (tmp_path / "table3.md").read_text()
-    assert "| DDCG, C_Q on progress labels (ours) | 100.0 | 100.0 (2/2) [34.2, 100.0] | - | - |" in t3
+    assert "| DDCG, learned C_F + oracle C_Q (ours) | 100.0 | 50.0 (1/2) [9.5, 90.5] | - | - |" in t3
     assert "| DDCG, oracle critics (ours, an upper bound) | 100.0 | 100.0 (2/2) [34.2, 100.0] | - | - |" in t3
     csv = pd.read_csv(tmp_path / "table3.csv")
     assert list(csv.method) == [
-        *("ddcg", "ddcg_no_cf", "ddcg_no_cq", "ddcg_no_sim", "ddcg_cq_progress"),
+        *("ddcg", "ddcg_no_cf", "ddcg_no_cq", "ddcg_no_sim"),
         *("ddcg_oracle", "ddcg_oracle_cf", "ddcg_oracle_cq"),
     ]
-    assert csv.set_index("method").loc[["ddcg_cq_progress", "ddcg_oracle"], "in_distribution_paper_sr"].isna().all()
+    assert csv.set_index("method").loc[["ddcg_oracle_cq", "ddcg_oracle"], "in_distribution_paper_sr"].isna().all()
