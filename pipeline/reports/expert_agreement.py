@@ -29,7 +29,7 @@ DEFINITIONS = {
     "(k of them: `proposals_per_state`) / states",
     "proposals_per_state": "mean number of proposals of the first planner call, over `states`",
     "expert_in_considered_pct": "100 * states where the expert's next action is among every candidate the method "
-    "considered at that step, over all its rounds (pipeline.agents.base.candidates_considered) / states",
+    "considered at that step, over all its rounds (pipeline.records.candidates_considered) / states",
     "considered_per_state": "mean number of distinct candidates considered, over `states`",
     "ranked_states": "states where the expert's next action and at least one other candidate got a C_Q score "
     "(DGAP: its score) online, as the records hold it (int8 when scoring quantizes)",
