@@ -40,7 +40,8 @@ class InnerMonologueAgent(AgentBase):
 
     method = "inner_monologue"
 
-    def __init__(self, planner, *, n_candidates: int = 4, exclude_failed: bool = True, timeout_s: float | None = None):
+    def __init__(self, planner, *, n_candidates: int, exclude_failed: bool = True, timeout_s: float | None = None):
+        # n_candidates: params' evaluation.candidate_budget (registry.make_agent), no default here
         super().__init__(planner, timeout_s=timeout_s)
         self.n, self.exclude_failed = n_candidates, exclude_failed
 
@@ -89,7 +90,9 @@ class DGAPAgent(GuidedAgent):
     method = "dgap"
 
     def __init__(self, planner, discriminator, *, threshold: float, beta: float, **kw):
-        if kw.get("fallback", "best_rejected") != "best_rejected":
+        # DGAP's fallback is fixed (not params': evaluation.fallback is DDCG's); the rest of GuidedAgent's
+        # settings have no default
+        if kw.setdefault("fallback", "best_rejected") != "best_rejected":
             raise ValueError(f"DGAP's fallback is 'best_rejected', got {kw['fallback']!r} (the 'walk' is DDCG's)")
         super().__init__(planner, **kw)
         if discriminator is None:

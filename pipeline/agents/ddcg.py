@@ -26,7 +26,7 @@ Choices the paper leaves open, stated:
   - Unparsable candidates go to the critics as raw text (C_F is trained on syntax-breaking
     negatives, §3.3); if a critic lets one through, the simulator's parser rejects it.
   - The episode ends as LID's does (pipeline.agents.base.EPISODE_END): the planner is never offered a stop.
-  - The simulator's answer (`sim_feedback`, on by default, for DDCG, its ablations and DGAP alike):
+  - The simulator's answer (`sim_feedback`, on in params.yaml, for DDCG, its ablations and DGAP alike):
     the critics judge before execution, but a closed-loop agent also sees whether what it sent
     executed. After a failure, "failed: <action>: <simulator message>" joins the feedback of the
     next steps and the failed action is not proposed to the critics or sent again until an action
@@ -94,11 +94,14 @@ class GuidedAgent(AgentBase):
         self,
         planner,
         *,
-        n_candidates: int = 4,
-        budget: int = 8,
-        fallback: str = "best_rejected",
-        selection: str = "argmax",
-        sim_feedback: bool = True,
+        # params.yaml owns these (planner.num_candidates, evaluation.candidate_budget, .fallback, .selection,
+        # .sim_feedback; registry.make_agent passes them): no second default here. timeout_s=None (no limit)
+        # is the library's own; make_agent always passes evaluation.planner_timeout_s
+        n_candidates: int,
+        budget: int,
+        fallback: str,
+        selection: str,
+        sim_feedback: bool,
         timeout_s: float | None = None,
     ):
         super().__init__(planner, timeout_s=timeout_s)
@@ -246,7 +249,7 @@ class DDCGAgent(GuidedAgent):
         beta: float,
         use_cf: bool = True,
         use_cq: bool = True,
-        feasibility_threshold: float = 0.5,
+        feasibility_threshold: float,  # params' evaluation.feasibility_threshold, then tuned: no default here
         **kw,
     ):
         super().__init__(planner, **kw)

@@ -40,7 +40,8 @@ RANDOM_TRIES = 20  # random walks drawn before the agent gives up and sends the 
 class LIDCheckedAgent(AgentBase):
     method = "lid_checked"
 
-    def __init__(self, planner, *, n_candidates: int = 8, timeout_s: float | None = None):
+    def __init__(self, planner, *, n_candidates: int, timeout_s: float | None = None):
+        # n_candidates: params' evaluation.candidate_budget (registry.make_agent), no default here
         super().__init__(planner, timeout_s=timeout_s)
         self.n = n_candidates
         self.env = VirtualHomeEnv()

@@ -279,7 +279,7 @@ class TreePlannerAgent(AgentBase):
     is what Tree-Planner's code does (utils/exec_utils.py:203, 273-277), a privilege of simulation;
     `restore_on_backtrack=False` turns it off: backtracking then only reaches siblings at the current
     state, then re-samples. The paper samples N = 50
-    plans (N = 25 too) per task; `n_plans` defaults to that, and params' `tree_planner_plans` sets it.
+    plans (N = 25 too) per task; params' `tree_planner_plans` sets `n_plans` (50), with no default here.
     A leaf of the tree is where a sampled plan ended, at its stop (open loop; EPISODE_END).
     With a `writer` (the `local` backend) the plans are its programs, sampled with `temperature` and `top_p`
     (Tree-Planner's code: 0.8 and 0.95): lines with an unknown verb are dropped and plans naming a class the
@@ -294,16 +294,19 @@ class TreePlannerAgent(AgentBase):
         self,
         planner,
         *,
-        n_plans: int = 50,
-        n_candidates: int = 4,
+        # params.yaml owns these (evaluation.tree_planner_plans, _temperature, _top_p, _restore,
+        # planner.num_candidates; registry.make_agent passes them): no defaults. timeout_s=None (no limit) is the
+        # library's own; make_agent always passes evaluation.planner_timeout_s
+        n_plans: int,
+        n_candidates: int,
+        temperature: float,
+        top_p: float,
+        restore_on_backtrack: bool,
+        timeout_s: float | None = None,
         max_plan_len: int = 30,
-        temperature: float = 1.0,
         decider: str = "support",
         max_replans: int = 1,
-        restore_on_backtrack: bool = True,
         writer=None,
-        top_p: float = 1.0,
-        timeout_s: float | None = None,
     ):
         super().__init__(planner, timeout_s=timeout_s)
         if decider not in ("support", "planner"):

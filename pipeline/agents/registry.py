@@ -28,9 +28,8 @@ METHODS = (
     "ddcg_oracle_cq",  # ours: the learned C_F, the oracle as C_Q
 )
 OPEN_LOOP = ("progprompt", "tree_planner")  # whole programs first; under `local` the program writer writes them
-
-
-DEFAULT_N_CANDIDATES = 4
+# methods whose proposal round's width is planner.num_candidates (besides ddcg*), which has no default here
+NEEDS_N_CANDIDATES = ("dgap", "tree_planner")
 
 
 def _critic(critics: dict, name: str, method: str):
@@ -67,7 +66,7 @@ def make_agent(
     uses none, ddcg_oracle_cf C_Q only, ddcg_oracle_cq C_F only: the oracle is built here). params: the evaluation
     section (pipeline.config.EvaluationParams) or the whole Params: candidate_budget, fallback,
     selection, sim_feedback, feasibility_threshold; planner_timeout_s where present; num_candidates (a proposal
-    round's width) from params.planner when the whole Params is given (else n_candidates, default 4).
+    round's width) from params.planner when the whole Params is given, else n_candidates (no default).
     The candidate budget bounds every guided method's distinct candidates per step: DDCG, its ablations, the
     oracle and DGAP over their rounds, LID with its check over its beam, Inner Monologue after a failure.
     tau, beta (DDCG; DGAP's Eq. 3 uses the same beta) and dgap_threshold (DGAP, default tau) are chosen on
@@ -82,10 +81,13 @@ def make_agent(
     critics = critics or {}
     ev = getattr(params, "evaluation", params)
     if n_candidates is None:  # the planner section's num_candidates when the whole Params is given
-        n_candidates = getattr(getattr(params, "planner", None), "num_candidates", None) or getattr(
-            ev, "num_candidates", None
+        n_candidates = getattr(getattr(params, "planner", None), "num_candidates", None)
+    if n_candidates is None and (method in NEEDS_N_CANDIDATES or method.startswith("ddcg")):
+        raise ValueError(
+            f"{method} needs n_candidates (params.yaml's planner.num_candidates): pass it or the whole Params; "
+            "none is assumed"
         )
-    n = int(n_candidates or DEFAULT_N_CANDIDATES)
+    n = None if n_candidates is None else int(n_candidates)
     timeout = timeout_s if timeout_s is not None else getattr(ev, "planner_timeout_s", None)
     threshold = dgap_threshold if method == "dgap" and dgap_threshold is not None else tau
     if (method == "dgap" or method.startswith("ddcg")) and (threshold is None or beta is None):
@@ -97,7 +99,7 @@ def make_agent(
     beta = None if beta is None else float(beta)
     budget = int(ev.candidate_budget)
     guided = dict(
-        n_candidates=min(n, budget),
+        n_candidates=None if n is None else min(n, budget),
         budget=budget,
         fallback=ev.fallback,
         selection=ev.selection,

@@ -31,6 +31,29 @@ def ev_params(**overrides):
     return section("evaluation", **overrides)
 
 
+# params.yaml's planner.num_candidates: make_agent's n_candidates when a test passes the evaluation section alone
+# (the agents have no default of their own)
+N_CANDIDATES = section("planner").num_candidates
+
+
+def guided_kw(**overrides):
+    """What make_agent passes a GuidedAgent (DDCG, DGAP) from params.yaml, for a test that builds one itself."""
+    ev = ev_params()
+    kw = dict(
+        n_candidates=N_CANDIDATES,
+        budget=ev.candidate_budget,
+        fallback=ev.fallback,
+        selection=ev.selection,
+        sim_feedback=ev.sim_feedback,
+    )
+    return {**kw, **overrides}
+
+
+def ddcg_kw(**overrides):
+    """guided_kw and C_F's threshold, as make_agent passes a DDCGAgent."""
+    return guided_kw(feasibility_threshold=ev_params().feasibility_threshold, **overrides)
+
+
 def short(line: str) -> str:
     return short_action(parse_action(line))
 

@@ -3,6 +3,7 @@ distinguishing mechanism (feedback, assertions, tree backtracking, decomposition
 
 import pytest
 from agent_fakes import (
+    N_CANDIDATES,
     ev_params,
     EXPERT,
     MICROWAVE_ON,
@@ -36,7 +37,7 @@ def test_every_method_reaches_the_goal_with_a_perfect_planner(episode, method):
         "quality": TableQuality(default=9.0),
         "dgap": TableQuality(default=9.0),
     }
-    agent = make_agent(method, ScriptedPlanner(), critics, ev_params(), tau=7.0, beta=1.0)
+    agent = make_agent(method, ScriptedPlanner(), critics, ev_params(), tau=7.0, beta=1.0, n_candidates=N_CANDIDATES)
     rec = rollout(episode, agent, max_steps=70, seed=0, env=env)
     assert rec.method == method
     assert rec.success and rec.stop_reason == "goal" and rec.n_sent == rec.n_executed == len(EXPERT)
@@ -47,7 +48,7 @@ def test_inner_monologue_feeds_the_simulator_failure_back(episode):
         return [(EXPERT[3], 0.0)] if any(f.startswith("failed:") for f in ctx.feedback) else None
 
     planner = ScriptedPlanner(table={AT_OPEN: [(PUTIN, 0.0)]}, on_feedback=reconsider)
-    rec = rollout(episode, InnerMonologueAgent(planner, exclude_failed=False), max_steps=70, seed=0)
+    rec = rollout(episode, InnerMonologueAgent(planner, n_candidates=4, exclude_failed=False), max_steps=70, seed=0)
     assert rec.success and rec.n_sent == len(EXPERT) + 1 and rec.failures_by_error_type == {"afford": 1}
     fb = rec.step_records[4].feedback
     assert len(fb) == 1 and fb[0].startswith("failed: putin plate(2001) microwave(297): ") and "not open" in fb[0]

@@ -4,7 +4,17 @@ import math
 
 import numpy as np
 import pytest
-from agent_fakes import EXPERT, ScriptedPlanner, TableQuality, TruthFeasibility, make_episode, short, ev_params
+from agent_fakes import (
+    EXPERT,
+    N_CANDIDATES,
+    ScriptedPlanner,
+    TableQuality,
+    TruthFeasibility,
+    ddcg_kw,
+    make_episode,
+    short,
+    ev_params,
+)
 
 from pipeline.agents.registry import make_agent
 from pipeline.agents.rollout import rollout
@@ -185,7 +195,13 @@ def test_the_walk_fallback_is_idle_when_cf_passes_no_walk(episode):
 
 def test_dgap_keeps_best_rejected_whatever_ddcgs_fallback(episode):
     agent = make_agent(
-        "dgap", ScriptedPlanner(), {"dgap": TableQuality()}, ev_params(fallback="walk"), tau=7.0, beta=1.0
+        "dgap",
+        ScriptedPlanner(),
+        {"dgap": TableQuality()},
+        ev_params(fallback="walk"),
+        tau=7.0,
+        beta=1.0,
+        n_candidates=N_CANDIDATES,
     )
     assert agent.fallback == "best_rejected"
     from pipeline.agents.baselines import DGAPAgent
@@ -242,7 +258,7 @@ def test_eq3_sampling_follows_the_reweighted_distribution():
     from pipeline.records import ProposalRecord
     from pipeline.planners.base import Candidate
 
-    agent = DDCGAgent(ScriptedPlanner(), object(), object(), tau=7.0, beta=1.0, selection="sample")
+    agent = DDCGAgent(ScriptedPlanner(), object(), object(), tau=7.0, beta=1.0, **ddcg_kw(selection="sample"))
     agent.rng = np.random.default_rng(0)
     entries = [
         Entry("a", Candidate("a", None), ProposalRecord(0, "a", None, 0.0), math.log(0.5), 0, quality=0.0),
@@ -263,13 +279,16 @@ def test_duplicate_texts_of_one_action_pool_their_probability(episode):
 
 
 def test_make_agent_requires_the_critics_a_method_uses():
+    N = N_CANDIDATES
     with pytest.raises(ValueError, match="feasibility"):
-        make_agent("ddcg", ScriptedPlanner(), {"quality": TableQuality()}, ev_params(), tau=7.0, beta=1.0)
+        make_agent(
+            "ddcg", ScriptedPlanner(), {"quality": TableQuality()}, ev_params(), tau=7.0, beta=1.0, n_candidates=N
+        )
     with pytest.raises(ValueError, match="quality"):
-        make_agent("ddcg_no_cf", ScriptedPlanner(), {}, ev_params(), tau=7.0, beta=1.0)
-    assert (
-        make_agent("ddcg_no_cq", ScriptedPlanner(), {"feasibility": object()}, ev_params(), tau=7.0, beta=1.0).method
-        == "ddcg_no_cq"
+        make_agent("ddcg_no_cf", ScriptedPlanner(), {}, ev_params(), tau=7.0, beta=1.0, n_candidates=N)
+    no_cq = make_agent(
+        "ddcg_no_cq", ScriptedPlanner(), {"feasibility": object()}, ev_params(), tau=7.0, beta=1.0, n_candidates=N
     )
+    assert no_cq.method == "ddcg_no_cq"
     with pytest.raises(ValueError, match="unknown method"):
         make_agent("gpt5", ScriptedPlanner(), {}, ev_params())

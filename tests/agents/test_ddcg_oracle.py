@@ -108,4 +108,6 @@ def test_a_decomposition_row_needs_its_learned_critic(method, missing):
     critics = {"feasibility": AllFeasible(), "quality": FlatQuality()}
     del critics[missing]
     with pytest.raises(ValueError, match=f"needs critics\\[{missing!r}\\]"):
-        make_agent(method, DistractedPlanner(kitchen_episode(1, "x")), critics, ev_params(), tau=7.0, beta=1.0)
+        make_agent(
+            method, DistractedPlanner(kitchen_episode(1, "x")), critics, ev_params(), tau=7.0, beta=1.0, n_candidates=4
+        )

@@ -4,7 +4,16 @@ stop if they were ever asked."""
 
 import numpy as np
 import pytest
-from agent_fakes import EXPERT, ScriptedPlanner, TableQuality, TruthFeasibility, ev_params, make_episode, short
+from agent_fakes import (
+    EXPERT,
+    N_CANDIDATES,
+    ScriptedPlanner,
+    TableQuality,
+    TruthFeasibility,
+    ev_params,
+    make_episode,
+    short,
+)
 
 from pipeline.agents.base import NOT_DONE
 from pipeline.agents.registry import METHODS, make_agent
@@ -56,7 +65,13 @@ def _critics(env, quality=None):
 
 
 def _make(method, planner, critics, **kw):
-    return make_agent(method, planner, critics, ev_params(**kw.pop("params", {})), **{"tau": 5.0, "beta": 1.0, **kw})
+    return make_agent(
+        method,
+        planner,
+        critics,
+        ev_params(**kw.pop("params", {})),
+        **{"tau": 5.0, "beta": 1.0, "n_candidates": N_CANDIDATES, **kw},
+    )
 
 
 def _premature_stop_planner():

@@ -2,7 +2,7 @@
 deciding, with the planner's programs and with the program writer's class-named ones."""
 
 import pytest
-from agent_fakes import EXPERT, ScriptedPlanner, ev_params, make_episode, short
+from agent_fakes import EXPERT, N_CANDIDATES, ScriptedPlanner, ev_params, make_episode, short
 
 from pipeline.agents.open_loop import ProgPromptAgent, TreePlannerAgent
 from pipeline.agents.registry import make_agent
@@ -67,10 +67,15 @@ def test_progprompt_assertion_recovery_does_not_loop(episode):
     assert rec.stop_reason == "plan_end" and rec.n_sent == 2  # walk (recovery), then the line itself
 
 
+# these tests' plan sampling (the agent has no defaults; params.yaml's, 0.8 and 0.95, are read by
+# test_tree_planner_samples_the_written_plans_as_the_params_say)
+TREE = dict(temperature=1.0, top_p=1.0, restore_on_backtrack=True)
+
+
 def test_tree_planner_tries_the_sibling_when_a_child_fails(episode):
     bad = "[GRAB] <microwave> (297)"
     planner = ScriptedPlanner(table={(): [(bad, -0.1), (EXPERT[0], -0.2)], (short(bad),): [("done", 0.0)]})
-    agent = TreePlannerAgent(planner, n_plans=6, n_candidates=2)
+    agent = TreePlannerAgent(planner, **TREE, n_plans=6, n_candidates=2)
     rec = rollout(episode, agent, max_steps=70, seed=1)
     first, second = rec.step_records[0], rec.step_records[1]
     assert first.action == bad and first.outcome == "failed" and not second.restored and second.action == EXPERT[0]
@@ -84,7 +89,7 @@ def test_tree_planner_backtracks_to_an_earlier_fork_by_restoring_the_snapshot(ep
         (short(detour),): [(bad, 0.0)],
         (short(detour), short(bad)): [("done", 0.0)],
     }
-    agent = TreePlannerAgent(ScriptedPlanner(table=table), n_plans=8, n_candidates=2)
+    agent = TreePlannerAgent(ScriptedPlanner(table=table), **TREE, n_plans=8, n_candidates=2)
     rec = rollout(episode, agent, max_steps=70, seed=0)
     assert [s.action for s in rec.step_records[:3]] == [detour, bad, EXPERT[0]]
     assert rec.step_records[1].outcome == "failed" and rec.step_records[2].restored
@@ -96,7 +101,11 @@ def test_tree_planner_without_restoring_re_samples_then_stops(episode):
     detour, bad = "[WALK] <kitchen_counter> (230)", "[GRAB] <microwave> (297)"
     table = {(): [(detour, 0.0)], (short(detour),): [(bad, 0.0)], (short(detour), short(bad)): [("done", 0.0)]}
     agent = TreePlannerAgent(
-        ScriptedPlanner(table=table), n_plans=2, n_candidates=1, restore_on_backtrack=False, max_replans=1
+        ScriptedPlanner(table=table),
+        **{**TREE, "restore_on_backtrack": False},
+        n_plans=2,
+        n_candidates=1,
+        max_replans=1,
     )
     rec = rollout(episode, agent, max_steps=70, seed=0)
     assert rec.stop_reason == "tree_exhausted" and not any(s.restored for s in rec.step_records)
@@ -105,7 +114,7 @@ def test_tree_planner_without_restoring_re_samples_then_stops(episode):
 def test_tree_planner_grounded_decider_asks_the_planner_at_a_fork(episode):
     detour = "[WALK] <kitchen_counter> (230)"
     planner = ScriptedPlanner(table={(): [(detour, -0.1), (EXPERT[0], -0.1)]})
-    agent = TreePlannerAgent(planner, n_plans=8, n_candidates=2, decider="planner")
+    agent = TreePlannerAgent(planner, **TREE, n_plans=8, n_candidates=2, decider="planner")
     rec = rollout(episode, agent, max_steps=70, seed=0)
     assert rec.success and any(p.verdict == "decider" for p in rec.step_records[0].proposals)
 
@@ -134,7 +143,7 @@ def test_progprompt_skips_a_written_line_that_does_not_parse_or_ground_without_a
 
 def test_tree_planner_merges_the_written_plans_shared_prefixes(episode):
     writer = ScriptedWriter(PROGRAM, PROGRAM[:2] + ["walk kitchen_counter"], PROGRAM[:1] + ["walk microwave"])
-    agent = TreePlannerAgent(ScriptedPlanner(), n_plans=3, writer=writer)
+    agent = TreePlannerAgent(ScriptedPlanner(), **TREE, n_candidates=N_CANDIDATES, n_plans=3, writer=writer)
     rollout(episode, agent, max_steps=70, seed=0)
     (walk_plate,) = agent._root.children
     assert walk_plate.cand.text == "walk plate" and walk_plate.support == 3
@@ -143,7 +152,13 @@ def test_tree_planner_merges_the_written_plans_shared_prefixes(episode):
 
 
 def test_tree_planner_discards_a_written_plan_naming_a_class_the_apartment_lacks(episode):
-    agent = TreePlannerAgent(ScriptedPlanner(), n_plans=2, writer=ScriptedWriter(PROGRAM, ["walk unicorn"]))
+    agent = TreePlannerAgent(
+        ScriptedPlanner(),
+        **TREE,
+        n_candidates=N_CANDIDATES,
+        n_plans=2,
+        writer=ScriptedWriter(PROGRAM, ["walk unicorn"]),
+    )
     rec = rollout(episode, agent, max_steps=1, seed=0)
     assert [c.cand.text for c in agent._root.children] == ["walk plate"]
     assert [p.verdict for p in rec.step_records[0].proposals] == ["sampled", "discarded"]
@@ -151,7 +166,9 @@ def test_tree_planner_discards_a_written_plan_naming_a_class_the_apartment_lacks
 
 def test_tree_planner_takes_the_next_branch_after_a_written_action_fails(episode):
     bad = ["walk plate", "grab microwave"]
-    agent = TreePlannerAgent(ScriptedPlanner(), n_plans=3, writer=ScriptedWriter(bad, bad, PROGRAM))
+    agent = TreePlannerAgent(
+        ScriptedPlanner(), **TREE, n_candidates=N_CANDIDATES, n_plans=3, writer=ScriptedWriter(bad, bad, PROGRAM)
+    )
     rec = rollout(episode, agent, max_steps=70, seed=0)
     assert _sent(rec)[:3] == [EXPERT[0], "[GRAB] <microwave> (297)", EXPERT[1]]
     assert rec.step_records[1].outcome == "failed" and rec.success
@@ -159,7 +176,9 @@ def test_tree_planner_takes_the_next_branch_after_a_written_action_fails(episode
 
 def test_tree_planner_backtracks_a_written_plan_by_restoring_the_state(episode):
     detour = ["walk kitchen_counter", "grab microwave"]
-    agent = TreePlannerAgent(ScriptedPlanner(), n_plans=3, writer=ScriptedWriter(detour, detour, PROGRAM))
+    agent = TreePlannerAgent(
+        ScriptedPlanner(), **TREE, n_candidates=N_CANDIDATES, n_plans=3, writer=ScriptedWriter(detour, detour, PROGRAM)
+    )
     rec = rollout(episode, agent, max_steps=70, seed=0)
     assert _sent(rec)[:3] == ["[WALK] <kitchen_counter> (230)", "[GRAB] <microwave> (297)", EXPERT[0]]
     assert rec.step_records[2].restored and rec.success
@@ -168,7 +187,7 @@ def test_tree_planner_backtracks_a_written_plan_by_restoring_the_state(episode):
 def test_tree_planner_samples_the_written_plans_as_the_params_say(episode):
     writer = ScriptedWriter(PROGRAM)
     ev = ev_params(tree_planner_plans=3, tree_planner_temperature=0.8, tree_planner_top_p=0.95)
-    agent = make_agent("tree_planner", ScriptedPlanner(), {}, ev, program_writer=writer)
+    agent = make_agent("tree_planner", ScriptedPlanner(), {}, ev, n_candidates=N_CANDIDATES, program_writer=writer)
     assert rollout(episode, agent, max_steps=70, seed=0).success
     assert {k: writer.calls[0][k] for k in ("n", "temperature", "top_p")} == {"n": 3, "temperature": 0.8, "top_p": 0.95}
 
@@ -178,4 +197,4 @@ def test_the_local_backend_without_a_program_writer_is_refused_by_name(method):
     planner = ScriptedPlanner()
     planner.name = "local"
     with pytest.raises(ValueError, match="program writer"):
-        make_agent(method, planner, {}, ev_params())
+        make_agent(method, planner, {}, ev_params(), n_candidates=N_CANDIDATES)

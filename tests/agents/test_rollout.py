@@ -4,7 +4,16 @@ import json
 from dataclasses import asdict
 
 import pytest
-from agent_fakes import EXPERT, FlakyPlanner, ScriptedPlanner, TableQuality, TruthFeasibility, make_episode, ev_params
+from agent_fakes import (
+    EXPERT,
+    FlakyPlanner,
+    ScriptedPlanner,
+    TableQuality,
+    TruthFeasibility,
+    ddcg_kw,
+    make_episode,
+    ev_params,
+)
 
 from pipeline.records import EpisodeRecord
 from pipeline.agents.registry import make_agent
@@ -96,7 +105,7 @@ def test_a_critic_bug_is_recorded_as_an_agent_error_not_a_crash(episode):
         def p_feasible(self, texts):
             raise ValueError("model file is corrupt")
 
-    agent = DDCGAgent(ScriptedPlanner(), Broken(), TableQuality(), tau=7.0, beta=1.0, n_candidates=1)
+    agent = DDCGAgent(ScriptedPlanner(), Broken(), TableQuality(), tau=7.0, beta=1.0, **ddcg_kw(n_candidates=1))
     rec = rollout(episode, agent, max_steps=3, seed=0)
     assert rec.agent_errors == 3 and rec.stop_reason == "step_limit"
     assert "corrupt" in rec.step_records[0].reason
