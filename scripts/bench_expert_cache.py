@@ -20,13 +20,13 @@ sys.path.insert(0, str(Path.cwd()))
 import pipeline.orchestration  # noqa: E402,F401  (first: Prefect's settings before Prefect is imported)
 
 METHODS = ["ddcg_oracle", "ddcg_oracle_cq"]  # the two rows whose C_Q is the oracle: they plan with the expert
-RUN_FACTS = ("wall_seconds", "run_key")  # facts of the run, not of what the agent did
+RUN_FACTS = ("run_key",)  # facts of the run, not of what the agent did (and every "*_seconds" timing)
 
 
 def _comparable(records: list[dict]) -> list[dict]:
     def strip(x):
         if isinstance(x, dict):
-            return {k: strip(v) for k, v in x.items() if k not in RUN_FACTS}
+            return {k: strip(v) for k, v in x.items() if k not in RUN_FACTS and not k.endswith("_seconds")}
         if isinstance(x, list):
             return [strip(v) for v in x]
         return x
