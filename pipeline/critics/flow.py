@@ -109,7 +109,8 @@ def evaluate_critics_flow(
     metrics = evaluate(lambda p: scorer.load_critic_from_params(p, scoring))  # as runner.components loads them
     metrics["scorer"] = {"as_online": True, **scoring.model_dump()}
     if scoring.quantize:
-        fp32 = evaluate(lambda p: scorer.load_critic(p, batch_size=scoring.batch_size, quantize=False))
+        fp32_scoring = scoring.model_copy(update={"quantize": False})  # the rest as params say, no library default
+        fp32 = evaluate(lambda p: scorer.load_critic_from_params(p, fp32_scoring))
         metrics["fp32"] = {"splits": fp32["splits"], "targets": fp32["targets"]}
     write_json(metrics, report_path)
     return metrics

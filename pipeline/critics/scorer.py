@@ -28,6 +28,12 @@ from pipeline.text import CRITIC_RENDERING_VERSION, RenderingMismatch, check_ren
 
 WEIGHT_FILES = ("model.safetensors", "pytorch_model.bin")
 
+# load_critic's defaults, for a caller outside the pipeline (tests, scripts, a notebook): the library's own, fp32
+# scoring, not read from params.yaml nor kept in step with it. The pipeline (runner.components, the critics'
+# evaluation flow) loads through load_critic_from_params, with params' critics.scoring, and relies on none of these.
+LIBRARY_BATCH_SIZE = 64
+LIBRARY_CACHE_SIZE = 100_000
+
 
 class CriticLoadError(ValueError):
     """A critic directory that exists but cannot be used (bad meta, corrupt weights, wrong files)."""
@@ -137,10 +143,10 @@ class _Critic:
         self,
         path: str | Path,
         *,
-        batch_size: int = 64,
-        cache_size: int = 100_000,
-        quantize: bool = False,
-        num_threads: int | None = None,
+        batch_size: int,  # no defaults: load_critic_from_params (params' critics.scoring) or load_critic's own
+        cache_size: int,
+        quantize: bool,
+        num_threads: int | None = None,  # None: torch's own thread count
     ):
         import torch
 
@@ -267,13 +273,14 @@ def quantize_dynamic_int8(model):
 def load_critic(
     path: str | Path,
     *,
-    batch_size: int = 64,
-    cache_size: int = 100_000,
+    batch_size: int = LIBRARY_BATCH_SIZE,
+    cache_size: int = LIBRARY_CACHE_SIZE,
     quantize: bool = False,
     num_threads: int | None = None,
 ) -> FeasibilityScorer | QualityScorer:
     """A trained critic directory -> its kind's scorer (pipeline.critics.base.CRITICS): FeasibilityScorer
-    (kind 'feasibility') or QualityScorer ('quality', 'dgap').
+    (kind 'feasibility') or QualityScorer ('quality', 'dgap'). Its defaults are the library's (fp32; see
+    LIBRARY_BATCH_SIZE), not params.yaml's: the pipeline calls load_critic_from_params.
 
     Raises FileNotFoundError (missing directory, meta or weights), CriticLoadError (corrupt files) or
     pipeline.text.RenderingMismatch (trained on another text rendering), each naming the file."""
@@ -283,7 +290,8 @@ def load_critic(
 
 
 def load_critic_from_params(path: str | Path, scoring) -> FeasibilityScorer | QualityScorer:
-    """load_critic with a `pipeline.config.CriticScoringParams`."""
+    """load_critic with a `pipeline.config.CriticScoringParams` (params.yaml's critics.scoring), every setting
+    from it: the pipeline's way to load a critic."""
     return load_critic(
         path,
         batch_size=scoring.batch_size,

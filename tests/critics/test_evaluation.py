@@ -203,7 +203,9 @@ def test_the_metrics_score_with_the_scorer_the_agents_load_and_fp32_beside_it(tm
     dirs = {"feasibility": str(t["cf"]), "quality": str(t["cq"]), "dgap": str(t["dgap"])}
     with prefect_harness():
         report = evaluate_critics_flow(dirs, (str(data),), str(data / "metrics.json"), scoring)
-    assert sorted(p for p, _ in calls) == sorted(dirs.values()) and all(s == scoring for _, s in calls)
+    fp32_scoring = scoring.model_copy(update={"quantize": False})  # the fp32 metrics: params' scoring, unquantised
+    assert sorted(p for p, s in calls if s == scoring) == sorted(dirs.values())
+    assert sorted(p for p, s in calls if s == fp32_scoring) == sorted(dirs.values()) and len(calls) == 2 * len(dirs)
     feasible = t["val"][t["val"].feasible == 1]
     online = evaluate_regressor(real(t["cq"], scoring), feasible)
     fp32 = evaluate_regressor(scorer.load_critic(t["cq"], cache_size=0), feasible)
