@@ -151,7 +151,6 @@ evaluation:
   max_steps: 25
   steps_per_expert_step: 1.5  # a longer task gets 1.5x its expert plan, the same for every method
   candidate_budget: 8  # distinct candidates per step, the same for every guided method
-  fallback: best_rejected
   sim_feedback: true  # DDCG and DGAP read the simulator's failure of their last action (pipeline/agents/ddcg.py)
   selection: argmax
   threshold_percentiles:  # tau's and DGAP's grids: these percentiles of each one's scores on validation, and none

@@ -246,7 +246,6 @@ class EvaluationParams(Section):
     steps_per_expert_step: float | None = Field(gt=0)
     # distinct candidates a guided method may consider in one step, over all its rounds (registry.make_agent)
     candidate_budget: int = Field(ge=1)
-    fallback: Literal["best_rejected", "walk"]  # DDCG's send when nothing passed (ddcg.py); DGAP's is best_rejected
     sim_feedback: bool  # DDCG, its ablations and DGAP read their last action's simulator failure (ddcg.py)
     selection: Literal["argmax", "sample"]
     # tau's and DGAP's threshold grids: these percentiles of each critic's own scores on the validation

@@ -10,7 +10,7 @@ splits are never read.
 
 Usage:
   python scripts/compare_protocols.py run --out DIR [--methods lid ddcg] [--episodes 50] [--budget 8]
-      [--fallback walk] [--tuning reports/experiments/episode_end/tuning.json] [--no-restore]
+      [--tuning reports/experiments/episode_end/tuning.json] [--no-restore]
       [--program-writer models/program_writer] [--critic-dir quality=DIR]
       [--critics feasibility quality]  (those the methods use; none for lid, lid_checked, inner_monologue,
       mldt, ddcg_oracle)
@@ -39,7 +39,7 @@ def run(args) -> None:
     from pipeline.evaluation.runner import run_jobs
 
     params = load_params()
-    changes = {"candidate_budget": args.budget, "fallback": args.fallback}  # params keys of the new protocol only
+    changes = {"candidate_budget": args.budget}  # params keys of the new protocol only
     if args.no_restore:
         changes["tree_planner_restore"] = False
     changes = {k: v for k, v in changes.items() if v is not None}
@@ -237,7 +237,6 @@ def main() -> None:
     r.add_argument("--methods", nargs="+", default=["lid", "lid_checked", "inner_monologue", "ddcg", "ddcg_no_cq"])
     r.add_argument("--episodes", type=int, default=50)
     r.add_argument("--budget", type=int, default=None, help="evaluation.candidate_budget (new protocol)")
-    r.add_argument("--fallback", default=None, help="evaluation.fallback: best_rejected | walk")
     r.add_argument("--tuning", default="reports/tuning.json", help="tau, beta and thresholds from this file")
     r.add_argument("--workers", type=int, default=2)
     r.add_argument("--critics", nargs="*", default=None, help="those to load (default: tune's)")

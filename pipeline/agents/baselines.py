@@ -81,19 +81,14 @@ class DGAPAgent(GuidedAgent):
     was impossible or merely poor. DGAP's paper leaves the choice among passing candidates open, so it
     takes DDCG's: Eq. 3 with its one score in place of C_Q, argmax of log pi_llm(a) + score(a)/beta, with
     DDCG's beta. Everything else is DDCG's too: candidate budget, rounds, simulator feedback, the episode
-    end and the fallback ('best_rejected': the highest-scored rejected proposal, since DGAP has no hard
-    constraint). So Table 2's DGAP row differs from DDCG in one thing: one confounded score
-    instead of two decoupled ones. Differences from the original: its discriminator is trained on its
-    own LLM-generated data and its score is shown to the LLM in the prompt; here the score reaches the
-    planner as the feedback string."""
+    end and the fallback (the highest-scored rejected proposal, since DGAP has no hard constraint). So
+    Table 2's DGAP row differs from DDCG in one thing: one confounded score instead of two decoupled ones.
+    Differences from the original: its discriminator is trained on its own LLM-generated data and its score
+    is shown to the LLM in the prompt; here the score reaches the planner as the feedback string."""
 
     method = "dgap"
 
     def __init__(self, planner, discriminator, *, threshold: float, beta: float, **kw):
-        # DGAP's fallback is fixed (not params': evaluation.fallback is DDCG's); the rest of GuidedAgent's
-        # settings have no default
-        if kw.setdefault("fallback", "best_rejected") != "best_rejected":
-            raise ValueError(f"DGAP's fallback is 'best_rejected', got {kw['fallback']!r} (the 'walk' is DDCG's)")
         super().__init__(planner, **kw)
         if discriminator is None:
             raise ValueError("DGAP needs its discriminator (critics['dgap'])")

@@ -32,13 +32,9 @@ Choices the paper leaves open, stated:
     next steps and the failed action is not proposed to the critics or sent again until an action
     executes: a failed action leaves the state unchanged, so it would fail again. Without this, a
     deterministic planner that gets one action past C_F wrongly re-sends it until the step limit.
-  - When the budget is spent and nothing passed (`fallback`):
-      'best_rejected': send the rejected proposal that C_F passed with the highest C_Q score
-        (ties: higher pi_llm). A proposal C_F rejected is never sent (d = 0 in Eq. 1): if C_F
-        passed none, the step is idle (nothing sent, a step spent).
-      'walk' (DDCG and its ablations; ours): a random walk to a room or a visible object that C_F passes
-        (`pipeline.agents.walks`; without C_F any of them), as LID with its check walks when its check
-        refuses every proposal; idle if none passes. DGAP keeps 'best_rejected' with its one score.
+  - When the budget is spent and nothing passed: send the rejected proposal that C_F passed with the
+    highest C_Q score (ties: higher pi_llm). A proposal C_F rejected is never sent (d = 0 in Eq. 1): if C_F
+    passed none, the step is idle (nothing sent, a step spent). DGAP does the same with its one score.
 Ablations, each removing exactly its component (same budget, rounds, fallback rule and step limit):
 use_cf=False (w/o C_F: every candidate counts as C_F-passed; τ filter and Eq. 3 over all of them);
 use_cq=False (w/o C_Q: Eq. 3 without its C_Q term, i.e. the most probable safe candidate; nothing is
@@ -60,13 +56,8 @@ from pipeline.agents.base import (
     proposal_record,
     send_top,
 )
-from pipeline.agents.walks import walk_targets
 from pipeline.planners.base import Candidate, PlannerContext
 from pipeline.records import ProposalRecord, StepRecord
-from pipeline.text import short_action
-
-
-FALLBACKS = ("best_rejected", "walk")
 
 
 @dataclass
@@ -94,24 +85,21 @@ class GuidedAgent(AgentBase):
         self,
         planner,
         *,
-        # params.yaml owns these (planner.num_candidates, evaluation.candidate_budget, .fallback, .selection,
+        # params.yaml owns these (planner.num_candidates, evaluation.candidate_budget, .selection,
         # .sim_feedback; registry.make_agent passes them): no second default here. timeout_s=None (no limit)
         # is the library's own; make_agent always passes evaluation.planner_timeout_s
         n_candidates: int,
         budget: int,
-        fallback: str,
         selection: str,
         sim_feedback: bool,
         timeout_s: float | None = None,
     ):
         super().__init__(planner, timeout_s=timeout_s)
-        if fallback not in FALLBACKS:
-            raise ValueError(f"fallback must be one of {FALLBACKS}, got {fallback!r}")
         if selection not in ("argmax", "sample"):
             raise ValueError(f"selection must be 'argmax' or 'sample', got {selection!r}")
         if n_candidates < 1 or budget < 1:
             raise ValueError("need n_candidates >= 1 and budget >= 1")
-        self.n, self.budget, self.fallback, self.selection = n_candidates, budget, fallback, selection
+        self.n, self.budget, self.selection = n_candidates, budget, selection
         self.sim_feedback = bool(sim_feedback)
         self._sent: Candidate | None = None
         self._memory = FailureMemory()  # stays empty without sim_feedback
@@ -154,25 +142,6 @@ class GuidedAgent(AgentBase):
 
     def fallback_pick(self, rejected: list[Entry]) -> tuple[Entry | None, str]:
         raise NotImplementedError
-
-    def walk_passes(self, ctx: PlannerContext, walks: list[Candidate], rec: StepRecord) -> np.ndarray:
-        """Which walks the `walk` fallback may send (a bool per walk)."""
-        raise NotImplementedError(f"{type(self).__name__} has no 'walk' fallback")
-
-    def walk_fallback(self, turn: Turn, feedback: list[str], rec: StepRecord) -> Decision:
-        """A random walk among those `walk_passes` lets through, none that failed before at this state."""
-        walks = [a for a in walk_targets(turn.observation) if a.script() not in self._memory.keys]
-        walks = [walks[i] for i in self.rng.permutation(len(walks))]
-        cands = [Candidate(short_action(a), a) for a in walks]
-        ok = self.walk_passes(self.context(turn, feedback), cands, rec) if cands else np.zeros(0, bool)
-        pick = next((c for c, passed in zip(cands, ok) if passed), None)
-        if pick is None:
-            rec.fallback = "none_feasible"
-            return Decision(reason=f"nothing passed, and none of {len(cands)} walks passed either")
-        rec.proposals.append(proposal_record(pick, 1 + max((p.attempt for p in rec.proposals), default=-1)))
-        rec.proposals[-1].verdict = "random_walk"
-        rec.fallback = "random_walk"
-        return self._send(pick, f"nothing passed; fallback walks: {self.action_text(pick)}")
 
     # -- the loop ------------------------------------------------------------------------------
     def select(self, accepted: list[Entry]) -> Entry:
@@ -225,9 +194,7 @@ class GuidedAgent(AgentBase):
             rejected.extend(entries)
             feedback.extend(f for f in fb if f not in feedback)
 
-        # the budget is spent and nothing passed: the stated fallback
-        if self.fallback == "walk":
-            return self.walk_fallback(turn, feedback, rec)
+        # the budget is spent and nothing passed: the best rejected proposal that C_F passed
         pick, why = self.fallback_pick(rejected)
         if pick is None:
             rec.fallback = "none_feasible"
@@ -291,11 +258,6 @@ class DDCGAgent(GuidedAgent):
     def log_weight(self, e: Entry) -> float:
         """log of Eq. 3's unnormalised weight: log pi_llm(a) + C_Q(a)/beta (w/o C_Q: log pi_llm(a))."""
         return e.logprob + (e.quality / self.beta if self.use_cq and e.quality is not None else 0.0)
-
-    def walk_passes(self, ctx, walks, rec):
-        if not self.use_cf:
-            return np.ones(len(walks), bool)
-        return self.p_feasible(self.cf, [self.critic_input(ctx, c) for c in walks], rec) >= self.threshold
 
     def fallback_pick(self, rejected):
         if not rejected:

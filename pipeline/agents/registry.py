@@ -64,7 +64,7 @@ def make_agent(
     planner: a pipeline.planners.base.Planner. critics: {'feasibility': C_F, 'quality': C_Q, 'dgap': DGAP's
     regressor}, only those the method uses are required (pipeline.critics.base.CRITICS' `agents`: ddcg_oracle
     uses none, ddcg_oracle_cf C_Q only, ddcg_oracle_cq C_F only: the oracle is built here). params: the evaluation
-    section (pipeline.config.EvaluationParams) or the whole Params: candidate_budget, fallback,
+    section (pipeline.config.EvaluationParams) or the whole Params: candidate_budget,
     selection, sim_feedback, feasibility_threshold; planner_timeout_s where present; num_candidates (a proposal
     round's width) from params.planner when the whole Params is given, else n_candidates (no default).
     The candidate budget bounds every guided method's distinct candidates per step: DDCG, its ablations, the
@@ -101,7 +101,6 @@ def make_agent(
     guided = dict(
         n_candidates=None if n is None else min(n, budget),
         budget=budget,
-        fallback=ev.fallback,
         selection=ev.selection,
         sim_feedback=ev.sim_feedback,
         timeout_s=timeout,
@@ -119,7 +118,7 @@ def make_agent(
             _critic(critics, "dgap", method),
             threshold=tau if dgap_threshold is None else dgap_threshold,
             beta=beta,
-            **{**guided, "fallback": "best_rejected"},  # DDCG's walk is ours, not DGAP's
+            **guided,
             **method_kwargs,
         )
     if method in OPEN_LOOP and program_writer is None and getattr(planner, "name", "") == "local":

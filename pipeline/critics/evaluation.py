@@ -5,19 +5,13 @@ Per split (validation and each test split's synthesized rows):
   C_Q   on the feasible rows (the rows it is trained for), grouped into states by the text before ACTION_SEP
         (one step's candidates share it since CRITIC_RENDERING_VERSION "+candidate-now-v5"):
         `expert_top1`: share of states (one expert row and another row) where the expert row scores highest,
-          ties counting against it (`states_ranked` of them), the choice C_Q makes online; split by whether
-          the expert row is the stop signal (`expert_top1_by_expert`: "done", "action");
+          ties counting against it (`states_ranked` of them), the choice C_Q makes online;
         `spearman_within_state`: mean over states with >= 3 rows and non-constant labels of Spearman's rho
           between labels and scores inside the state, a state with constant scores counting 0
           (`states_spearman` of them);
-        `spearman`: global Spearman over all rows, `spearman_actions` without the stop-signal rows; `mse`;
-        `mean_by_kind`: per `kind` (expert, suboptimal, ...) the mean score, the mean label and n;
-        `stop_auroc`: over the stop-signal rows, AUROC of the score for a final stop (the expert's, where the
-          goal holds) against a premature one: can C_Q judge a stop at all (0.5: it cannot)
+        `spearman`: global Spearman over all rows; `mse`;
+        `mean_by_kind`: per `kind` (expert, suboptimal, ...) the mean score, the mean label and n
   DGAP  the same on every row (its single score covers both)
-Per split, `stop_rows` is a critic-free reference for `stop_auroc`: how often a rule that checks every goal
-clause against the text's `see:` list (`observed_goal_holds`) tells the final stops from the premature ones,
-i.e. how much of that contrast the critic's input shows.
 """
 
 from __future__ import annotations
@@ -32,8 +26,7 @@ from pipeline.critics.base import CRITICS, CriticSpec
 from pipeline.critics.metric_modules import feasibility_metrics, load_metric, regression_metrics
 from pipeline.critics.training import check_frame
 from pipeline.critics.scorer import load_critic
-from pipeline.stop import DONE
-from pipeline.text import ACTION_SEP, NOW_SEP, observed_goal_holds
+from pipeline.text import ACTION_SEP
 
 # Target from issue 5: C_F accuracy >= 0.97 on Novel Scenes and Novel Tasks, C_Q Spearman >= 0.8.
 TARGETS = {"cf_accuracy": 0.97, "cq_spearman": 0.8}
@@ -71,54 +64,13 @@ def state_groups(df: pd.DataFrame) -> list[np.ndarray]:
 def expert_top1(df: pd.DataFrame, scores: np.ndarray) -> tuple[float | None, int]:
     """Share of states with one expert row and another row where the expert row scores highest (ties count
     against it), and how many such states there are."""
-    hits, _ = _expert_hits(df, scores)
-    return (float(hits.mean()) if len(hits) else None), len(hits)
-
-
-def _expert_hits(df: pd.DataFrame, scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per ranked state (one expert row and another row): 1.0 if the expert row scores highest, and its position."""
     expert = (df["kind"] == "expert").to_numpy()
-    hits, rows = [], []
+    hits = []
     for idx in state_groups(df):
         e = idx[expert[idx]]
         if len(e) == 1 and len(idx) > 1:
             hits.append(float(scores[e[0]] > scores[idx[idx != e[0]]].max()))
-            rows.append(int(e[0]))
-    return np.asarray(hits, dtype=float), np.asarray(rows, dtype=int)
-
-
-def _is_stop(df: pd.DataFrame) -> np.ndarray:
-    """Rows whose candidate is the stop signal."""
-    if "action" in df:
-        return (df["action"] == DONE).to_numpy()
-    return (df["text"].str.partition(ACTION_SEP)[2].str.partition(NOW_SEP)[0].str.strip() == DONE).to_numpy()
-
-
-def stop_auroc(df: pd.DataFrame, scores: np.ndarray) -> tuple[float | None, int]:
-    """AUROC of `scores` for the final stop rows (kind expert) against the premature ones, and the stop rows'
-    count; None without both kinds."""
-    from sklearn.metrics import roc_auc_score
-
-    stop = _is_stop(df)
-    final = (df["kind"] == "expert").to_numpy()[stop]
-    if final.all() or not final.any():
-        return None, int(stop.sum())
-    return float(roc_auc_score(final, scores[stop])), int(stop.sum())
-
-
-def stop_rule_reference(df: pd.DataFrame) -> dict:
-    """`observed_goal_holds` on the stop rows: its accuracy at telling final stops (kind expert) from premature."""
-    rows = df[_is_stop(df)]
-    if len(rows) == 0:
-        return {"n": 0, "final": 0, "observed_goal_rule_accuracy": None, "not_understood": 0}
-    read = [observed_goal_holds(t) for t in rows["text"]]
-    final = (rows["kind"] == "expert").to_numpy()
-    return {
-        "n": len(rows),
-        "final": int(final.sum()),
-        "observed_goal_rule_accuracy": float(np.mean([r is not None and r == bool(f) for r, f in zip(read, final)])),
-        "not_understood": sum(r is None for r in read),
-    }
+    return (float(np.mean(hits)) if hits else None), len(hits)
 
 
 def spearman_within_state(df: pd.DataFrame, scores: np.ndarray, min_rows: int = 3) -> tuple[float | None, int]:
@@ -155,22 +107,9 @@ def evaluate_regressor(critic, df: pd.DataFrame) -> dict:
     if scores.shape != (len(df),):
         raise ValueError(f"{critic!r}: {scores.shape} scores for {len(df)} rows")
     res = regression_metrics(df["score"].to_numpy(np.float64), scores)
-    actions = ~_is_stop(df)
-    res["spearman_actions"] = (
-        regression_metrics(df["score"].to_numpy(np.float64)[actions], scores[actions])["spearman"]
-        if actions.sum() > 1
-        else None
-    )
-    hits, expert_rows = _expert_hits(df, scores)
-    res["expert_top1"], res["states_ranked"] = (float(hits.mean()) if len(hits) else None), len(hits)
-    stop = ~actions[expert_rows]
-    res["expert_top1_by_expert"] = {
-        name: {"top1": float(hits[m].mean()) if m.any() else None, "states": int(m.sum())}
-        for name, m in (("done", stop), ("action", ~stop))
-    }
+    res["expert_top1"], res["states_ranked"] = expert_top1(df, scores)
     res["spearman_within_state"], res["states_spearman"] = spearman_within_state(df, scores)
     res["mean_by_kind"] = mean_by_kind(df, scores)
-    res["stop_auroc"], res["stop_rows"] = stop_auroc(df, scores)
     return res
 
 
@@ -213,11 +152,7 @@ def evaluate_critics(
     }
     for split, df in data_by_split.items():
         check_frame(df, f"split {split!r}")
-        entry: dict = {
-            "rows": int(len(df)),
-            "feasible_rows": int((df["feasible"] == 1).sum()),
-            "stop_rows": stop_rule_reference(df),
-        }
+        entry: dict = {"rows": int(len(df)), "feasible_rows": int((df["feasible"] == 1).sum())}
         for s in specs:
             entry[s.short] = _evaluate(s, critics[s.short], df, threshold)
         report["splits"][split] = entry

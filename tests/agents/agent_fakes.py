@@ -42,7 +42,6 @@ def guided_kw(**overrides):
     kw = dict(
         n_candidates=N_CANDIDATES,
         budget=ev.candidate_budget,
-        fallback=ev.fallback,
         selection=ev.selection,
         sim_feedback=ev.sim_feedback,
     )

@@ -20,7 +20,6 @@ from pipeline.agents.registry import make_agent
 from pipeline.agents.rollout import rollout
 from pipeline.agents.ddcg import DDCGAgent
 from pipeline.env import VirtualHomeEnv
-from pipeline.text import candidate_text
 
 PUTIN = "[PUTIN] <plate> (2001) <microwave> (297)"  # infeasible before the microwave is opened
 AT_OPEN = tuple(short(a) for a in EXPERT[:3])  # the history when the expert would open the microwave
@@ -156,58 +155,6 @@ def test_when_cf_rejects_everything_nothing_is_sent_and_idle_steps_run_to_the_st
     assert rec.n_sent == 0 and rec.stop_reason == "step_limit" and rec.steps == 4
     assert [s.outcome for s in rec.step_records] == ["idle"] * 4
     assert all(s.fallback == "none_feasible" for s in rec.step_records)
-
-
-class RejectsPlannerText:
-    """A C_F that refuses one action and passes the others (walks included)."""
-
-    def __init__(self, refused: str):
-        self.refused, self.texts = short(refused), []
-
-    def p_feasible(self, texts):
-        self.texts += texts
-        return np.array([0.0 if candidate_text(t) == self.refused else 1.0 for t in texts])
-
-
-def test_the_walk_fallback_sends_a_random_walk_that_cf_passes(episode):
-    """fallback 'walk': C_F refused every proposal; a walk it passes goes out, recorded as the fallback."""
-    env = VirtualHomeEnv()
-    planner = ScriptedPlanner(table={(): [(PUTIN, 0.0)]})
-    cf = RejectsPlannerText(PUTIN)
-    agent, _ = _agent("ddcg", planner, env, params=ev_params(candidate_budget=2, fallback="walk"))
-    agent.cf = cf
-    rec = rollout(episode, agent, max_steps=1, seed=0, env=env)
-    first = rec.step_records[0]
-    assert first.fallback == "random_walk" and first.outcome != "idle"
-    assert first.action.startswith("[WALK]") and first.proposals[-1].verdict == "random_walk"
-    assert first.candidates_considered == 1  # the walk is the fallback, not a candidate of the budget
-    assert sum(candidate_text(t).startswith("walk ") for t in cf.texts) >= 1  # C_F judged the walks
-
-
-def test_the_walk_fallback_is_idle_when_cf_passes_no_walk(episode):
-    env = VirtualHomeEnv()
-    planner = ScriptedPlanner(table={(): [(PUTIN, 0.0)]})
-    agent, _ = _agent("ddcg", planner, env, params=ev_params(candidate_budget=2, fallback="walk"))
-    agent.cf = type("NoneFeasible", (), {"p_feasible": lambda self, t: np.zeros(len(t))})()
-    rec = rollout(episode, agent, max_steps=2, seed=0, env=env)
-    assert [s.fallback for s in rec.step_records] == ["none_feasible"] * 2 and rec.n_sent == 0
-
-
-def test_dgap_keeps_best_rejected_whatever_ddcgs_fallback(episode):
-    agent = make_agent(
-        "dgap",
-        ScriptedPlanner(),
-        {"dgap": TableQuality()},
-        ev_params(fallback="walk"),
-        tau=7.0,
-        beta=1.0,
-        n_candidates=N_CANDIDATES,
-    )
-    assert agent.fallback == "best_rejected"
-    from pipeline.agents.baselines import DGAPAgent
-
-    with pytest.raises(ValueError, match="DGAP's fallback"):
-        DGAPAgent(ScriptedPlanner(), TableQuality(), threshold=7.0, beta=1.0, fallback="walk")
 
 
 # -- Eq. 3 ------------------------------------------------------------------------------------

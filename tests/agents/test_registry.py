@@ -52,7 +52,6 @@ def test_a_critic_is_found_under_its_aliases():
 # issue 29: every value params.yaml owns reaches the agent from params (none of these is params.yaml's own)
 OWN = dict(
     candidate_budget=5,
-    fallback="walk",
     selection="sample",
     sim_feedback=False,
     feasibility_threshold=0.7,
@@ -75,8 +74,7 @@ def test_make_agent_passes_every_value_params_own(method):
     agent = make_agent(method, ScriptedPlanner(), critics, ev, tau=7.0, beta=1.0, n_candidates=3)
     assert agent.timeout_s == 33.0
     if isinstance(agent, GuidedAgent):
-        fallback = "best_rejected" if method == "dgap" else "walk"  # DGAP's own (baselines.DGAPAgent)
-        assert (agent.n, agent.budget, agent.fallback, agent.selection) == (3, 5, fallback, "sample")
+        assert (agent.n, agent.budget, agent.selection) == (3, 5, "sample")
         assert agent.sim_feedback is False
     if isinstance(agent, DDCGAgent):
         assert agent.threshold == 0.7
@@ -95,7 +93,7 @@ def test_the_agents_have_no_default_for_a_value_params_own():
     from pipeline.agents.open_loop import TreePlannerAgent
 
     owned = {
-        GuidedAgent: ("n_candidates", "budget", "fallback", "selection", "sim_feedback"),
+        GuidedAgent: ("n_candidates", "budget", "selection", "sim_feedback"),
         DDCGAgent: ("tau", "beta", "feasibility_threshold"),
         DGAPAgent: ("threshold", "beta"),
         InnerMonologueAgent: ("n_candidates",),

@@ -1,5 +1,5 @@
-"""Held-out critic metrics beyond the metric modules: ranking within a state, Spearman without the stop rows,
-means per kind, and splits scored apart."""
+"""Held-out critic metrics beyond the metric modules: ranking within a state, means per kind, and splits scored
+apart."""
 
 import numpy as np
 import pandas as pd
@@ -13,7 +13,7 @@ def _rows():
     texts = [
         "A || action: e",
         "A || action: x",
-        "A || action: done",
+        "A || action: w",
         "B || action: e",
         "B || action: y",
         "C || action: z",
@@ -22,7 +22,7 @@ def _rows():
         {
             "text": texts,
             "kind": ["expert", "suboptimal", "suboptimal", "expert", "suboptimal", "suboptimal"],
-            "action": ["e", "x", "done", "e", "y", "z"],
+            "action": ["e", "x", "w", "e", "y", "z"],
             "score": [10.0, 5.0, 4.0, 10.0, 6.0, 3.0],
             "feasible": 1,
         }
@@ -43,29 +43,17 @@ class _Fixed:
         return self.scores[: len(texts)]
 
 
-def test_spearman_without_the_stop_rows_leaves_them_out():
-    df = _rows()
-    res = evaluate_regressor(
-        _Fixed([9.0, 3.0, 9.5, 5.0, 7.0, 1.0]), df
-    )  # the stop row ranked top: hurts only `spearman`
-    assert res["states_ranked"] == 2 and res["expert_top1"] == 0.0  # in A the stop row outscores the expert
-    keep = df.action != "done"
-    ranks_true, ranks_pred = df.score[keep].rank(), pd.Series([9.0, 3.0, 5.0, 7.0, 1.0]).rank()
-    assert np.isclose(res["spearman_actions"], np.corrcoef(ranks_true, ranks_pred)[0, 1])
-    assert res["spearman"] < res["spearman_actions"]
-
-
 def _states():
     """Rows of 6 states, interleaved (grouping must follow the state text, not the row order):
-    A expert + 2 (one the stop signal), B expert + 1, C one row, D final state (the stop signal is the
-    expert) + 2, E constant labels, F expert + 2 with constant scores."""
+    A expert + 2, B expert + 1, C one row, D expert + 2 (the expert scored lowest), E constant labels, F expert
+    + 2 with constant scores."""
     rows = [  # state, action, kind, label, score
         ("A", "e", "expert", 10.0, 9.0),
         ("B", "e", "expert", 10.0, 5.0),
         ("A", "x", "suboptimal", 5.0, 3.0),
-        ("D", "done", "expert", 10.0, 1.0),
+        ("D", "d", "expert", 10.0, 1.0),
         ("C", "z", "suboptimal", 3.0, 4.0),
-        ("A", "done", "suboptimal", 4.0, 2.0),
+        ("A", "w", "suboptimal", 4.0, 2.0),
         ("E", "p", "suboptimal", 6.0, 1.0),
         ("B", "y", "suboptimal", 6.0, 7.0),
         ("D", "u", "suboptimal", 2.0, 2.0),
@@ -91,9 +79,8 @@ def _states():
 def test_ranking_metrics_by_hand():
     df, scores = _states()
     res = evaluate_regressor(_Fixed(scores), df)
-    # ranked: A (hit), B (7 > 5), D (stop expert 1 < 3), F (a tie) -> 1 of 4
+    # ranked: A (hit), B (7 > 5), D (expert 1 < 3), F (a tie) -> 1 of 4
     assert res["states_ranked"] == 4 and res["expert_top1"] == 0.25
-    assert res["expert_top1_by_expert"] == {"done": {"top1": 0.0, "states": 1}, "action": {"top1": 1 / 3, "states": 3}}
     # >= 3 rows, non-constant labels: A rho 1, D labels (10, 2, 7) vs scores (1, 2, 3): rho -0.5, F constant
     # scores: 0; B (2 rows) and E (constant labels) left out
     assert res["states_spearman"] == 3 and np.isclose(res["spearman_within_state"], (1.0 - 0.5 + 0.0) / 3)
@@ -131,56 +118,6 @@ def test_each_split_is_scored_alone(tmp_path_factory):
         for key in ("mse", "spearman", "expert_top1", "spearman_within_state"):
             assert got[key] == pytest.approx(alone[key], abs=1e-6), (split, key)  # float32 batching noise
     assert report["splits"]["validation"]["cq"]["n"] != report["splits"]["novel_tasks"]["cq"]["n"]
-
-
-def _state(goal: str, see: str) -> str:
-    return f"goal: {goal} | rooms: kitchen(1) | room: kitchen(1) | holding: nothing | see: {see} | history: none"
-
-
-GOAL = "put 2 bowl on the kitchen_counter(123), turn on the dishwasher(129)"
-BOTH_BOWLS = "bowl(312)[on kitchen_counter(123),grabbable] bowl(313)[on kitchen_counter(123),grabbable]"
-
-
-@pytest.mark.parametrize(
-    "see, holds",
-    [
-        (f"{BOTH_BOWLS} dishwasher(129)[closed,on,near]", True),
-        (f"{BOTH_BOWLS} dishwasher(129)[closed,off,near]", False),  # the state clause fails
-        ("bowl(312)[on kitchen_counter(123)] bowl(313)[grabbable] dishwasher(129)[on]", False),  # 1 of 2 bowls
-        ("bowl(312)[on kitchen_counter(124)] bowl(313)[on kitchen_counter(123)] dishwasher(129)[on]", False),
-        (BOTH_BOWLS, False),  # the dishwasher is out of view
-    ],
-)
-def test_observed_goal_holds_reads_the_goal_against_the_seen_list(see, holds):
-    from pipeline.text import observed_goal_holds
-
-    assert observed_goal_holds(_state(GOAL, see) + " || action: done") is holds
-
-
-def test_observed_goal_holds_does_not_guess_an_unknown_clause():
-    from pipeline.text import observed_goal_holds
-
-    assert observed_goal_holds(_state("make the bed(3)", "bed(3)[made]")) is None
-
-
-def test_stop_auroc_and_the_rule_reference():
-    from pipeline.critics.evaluation import stop_auroc, stop_rule_reference
-
-    final = _state(GOAL, f"{BOTH_BOWLS} dishwasher(129)[on]")
-    early = _state(GOAL, "dishwasher(129)[off]")
-    df = pd.DataFrame(
-        {
-            "text": [f"{final} || action: done", f"{early} || action: done", f"{early} || action: walk bowl(312)"],
-            "kind": ["expert", "suboptimal", "expert"],
-            "action": ["done", "done", "walk bowl(312)"],
-            "score": [10.0, 4.0, 10.0],
-            "feasible": 1,
-        }
-    )
-    assert stop_auroc(df, np.array([9.0, 2.0, 0.0])) == (1.0, 2)  # the action row is no stop row
-    assert stop_auroc(df, np.array([5.0, 5.0, 9.0])) == (0.5, 2)  # a constant stop score cannot judge
-    assert stop_auroc(df.iloc[[0, 2]], np.array([9.0, 1.0])) == (None, 1)
-    assert stop_rule_reference(df) == {"n": 2, "final": 1, "observed_goal_rule_accuracy": 1.0, "not_understood": 0}
 
 
 def test_the_metrics_score_with_the_scorer_the_agents_load_and_fp32_beside_it(tmp_path_factory, monkeypatch):
