@@ -177,6 +177,7 @@ def _bench_rows(args):
             max_states=args.max_states,
             negatives_per_state=3,
             suboptimal_per_state=2,
+            beam_candidates=0,
             progress=False,
         )
         return df, f"synthesized from {len(eps)} episodes of {args.episodes}"

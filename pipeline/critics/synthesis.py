@@ -531,11 +531,12 @@ def synthesize(
     split: str,
     planner=None,
     *,
-    seed: int = 0,
-    max_states: int | None = None,
-    negatives_per_state: int = 3,
-    suboptimal_per_state: int = 3,
-    beam_candidates: int = 4,
+    # params.yaml's `synthesis` owns these (flow.synthesize_flow passes them): no second default here
+    seed: int,
+    max_states: int | None,
+    negatives_per_state: int,
+    suboptimal_per_state: int,
+    beam_candidates: int,
     similarity: SentenceSimilarity | None = None,
     progress: bool = True,
 ) -> tuple[pd.DataFrame, SynthesisStats]:

@@ -35,7 +35,7 @@ def visited_rows(
     visit,
     max_steps: int,
     candidates: int,
-    seed: int = 0,
+    seed: int,  # synthesis.seed (params.yaml owns it)
     similarity: SentenceSimilarity | None = None,
     progress: bool = True,
 ) -> pd.DataFrame:

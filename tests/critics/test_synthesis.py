@@ -19,7 +19,16 @@ def similarity():
 def data(similarity):
     eps = [kitchen_episode(2, "k2"), kitchen_episode(1, "t1", into="table")]
     return eps, synthesize(
-        eps, "train", None, seed=0, negatives_per_state=6, suboptimal_per_state=3, similarity=similarity, progress=False
+        eps,
+        "train",
+        None,
+        seed=0,
+        max_states=None,
+        negatives_per_state=6,
+        suboptimal_per_state=3,
+        beam_candidates=0,
+        similarity=similarity,
+        progress=False,
     )
 
 
@@ -51,7 +60,18 @@ class _RecordingPlanner:
 def test_the_beam_is_asked_without_the_stop(similarity):
     planner = _RecordingPlanner()
     ep = kitchen_episode(1, "beam")
-    synthesize([ep], "train", planner, seed=0, beam_candidates=2, similarity=similarity, progress=False)
+    synthesize(
+        [ep],
+        "train",
+        planner,
+        seed=0,
+        max_states=None,
+        negatives_per_state=3,
+        suboptimal_per_state=3,
+        beam_candidates=2,
+        similarity=similarity,
+        progress=False,
+    )
     assert planner.allow_stop and not any(planner.allow_stop)
 
 
@@ -194,8 +214,10 @@ def test_taking_back_what_was_just_put_is_a_feasible_row_at_the_floor(similarity
         "train",
         None,
         seed=0,
+        max_states=None,
         negatives_per_state=0,
         suboptimal_per_state=2,
+        beam_candidates=0,
         similarity=similarity,
         progress=False,
     )

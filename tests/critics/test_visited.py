@@ -45,7 +45,14 @@ def test_visited_rows_are_labelled_from_the_state_they_were_judged_in():
     ep = kitchen_episode(1, "visited")
     planner = ScriptPlanner()
     df = visited_rows(
-        [ep], planner, visit=visited_states, max_steps=4, candidates=4, similarity=flat_similarity, progress=False
+        [ep],
+        planner,
+        visit=visited_states,
+        max_steps=4,
+        candidates=4,
+        seed=0,
+        similarity=flat_similarity,
+        progress=False,
     )
     assert planner.allow_stop and not any(planner.allow_stop)
     assert list(df.columns) == COLUMNS  # the synthesized rows' columns: the flow concatenates the two
