@@ -64,7 +64,14 @@ def run(args) -> None:
     )
     spec = dataclasses.replace(spec, program_writer_dir=args.program_writer)
     rows = {"validation": episode_rows("data/episodes", "validation", args.episodes)}
-    run_jobs([(m, "validation") for m in args.methods], rows, spec, args.out, workers=args.workers)
+    run_jobs(
+        [(m, "validation") for m in args.methods],
+        rows,
+        spec,
+        args.out,
+        task_runner=params.evaluation.task_runner,
+        workers=args.workers,
+    )
     print(f"records under {args.out}")
 
 

@@ -261,7 +261,9 @@ def _chunks(todo: dict[str, dict[str, list[str]]], episodes: dict[str, list[dict
     return pending
 
 
-def make_task_runner(kind: str, workers: int, dask_address: str | None = None):
+def make_task_runner(kind: str, workers: int | None, dask_address: str | None = None):
+    if kind != "sequential" and workers is None and not (kind == "dask" and dask_address):
+        raise ValueError(f"task_runner {kind!r} needs `workers` (params.yaml's evaluation.workers)")
     if kind == "processes":
         return ProcessPoolTaskRunner(max_workers=workers)
     if kind == "threads":
@@ -283,15 +285,17 @@ def run_jobs(
     spec: EvalSpec,
     records_dir: str | Path | dict[str, str | Path],
     chunk_size: int = 4,
-    task_runner: str = "processes",
-    workers: int = 2,
+    *,
+    task_runner: str,
+    workers: int | None = None,
     dask_address: str | None = None,
     in_flow: bool = False,
 ) -> dict[tuple[str, str], Path]:
     """Evaluate each (method, split) job; returns the records file of each, under `records_dir` (or under
-    `records_dir[method]`: methods with records in different places still share work units). `in_flow`: the
-    work units go to the task runner of the flow this is called in, whose workers (and their planner and critic
-    caches) outlive the call, instead of to a pool of their own."""
+    `records_dir[method]`: methods with records in different places still share work units). `task_runner`,
+    `workers` and `dask_address` are params.yaml's `evaluation` ones (`workers` unused by "sequential").
+    `in_flow`: the work units go to the task runner of the flow this is called in, whose workers (and their
+    planner and critic caches) outlive the call, instead of to a pool of their own."""
     dir_of = (lambda m: Path(records_dir[m])) if isinstance(records_dir, dict) else (lambda m: Path(records_dir))
     key = run_key(spec)
     paths: dict[tuple[str, str], Path] = {}
