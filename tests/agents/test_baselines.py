@@ -2,7 +2,7 @@
 distinguishing mechanism (feedback, assertions, tree backtracking, decomposition) does what it says."""
 
 import pytest
-from agent_fakes import (
+from tests.agents.agent_fakes import (
     N_CANDIDATES,
     ev_params,
     EXPERT,

@@ -2,7 +2,7 @@
 state, behind a planner that ranks infeasible actions and detours above the expert's."""
 
 import pytest
-from agent_fakes import ev_params
+from tests.agents.agent_fakes import ev_params
 
 from pipeline.agents.registry import make_agent
 from pipeline.agents.rollout import rollout

@@ -4,7 +4,7 @@ stop if they were ever asked."""
 
 import numpy as np
 import pytest
-from agent_fakes import (
+from tests.agents.agent_fakes import (
     EXPERT,
     N_CANDIDATES,
     ScriptedPlanner,

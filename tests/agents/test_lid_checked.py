@@ -2,7 +2,7 @@
 and a random valid walk is drawn when nothing passes."""
 
 import pytest
-from agent_fakes import EXPERT, ScriptedPlanner, ev_params, make_episode, short
+from tests.agents.agent_fakes import EXPERT, ScriptedPlanner, ev_params, make_episode, short
 
 from pipeline.agents.lid_checked import LIDCheckedAgent
 from pipeline.agents.registry import make_agent

@@ -2,7 +2,7 @@
 deciding, with the planner's programs and with the program writer's class-named ones."""
 
 import pytest
-from agent_fakes import EXPERT, N_CANDIDATES, ScriptedPlanner, ev_params, make_episode, short
+from tests.agents.agent_fakes import EXPERT, N_CANDIDATES, ScriptedPlanner, ev_params, make_episode, short
 
 from pipeline.agents.open_loop import ProgPromptAgent, TreePlannerAgent
 from pipeline.agents.registry import make_agent

@@ -1,7 +1,7 @@
 """make_agent reads which critics a method needs from pipeline.critics.base.CRITICS (each entry's `agents`)."""
 
 import pytest
-from agent_fakes import N_CANDIDATES, ScriptedPlanner, TableQuality, ev_params
+from tests.agents.agent_fakes import N_CANDIDATES, ScriptedPlanner, TableQuality, ev_params
 
 from pipeline.agents.registry import METHODS, make_agent
 from pipeline.critics.base import CRITICS, reads

@@ -4,7 +4,7 @@ import json
 from dataclasses import asdict
 
 import pytest
-from agent_fakes import (
+from tests.agents.agent_fakes import (
     EXPERT,
     FlakyPlanner,
     ScriptedPlanner,
