@@ -106,7 +106,6 @@ critics:
     evals_per_epoch: 1
     class_balance: verb  # feasible rows of open/close/switch... weighted up to their verb's infeasible ones
     rank_loss_weight: 0.0
-    goal_check: false
   quality:
     backbone: minilm
     num_layers: 3
@@ -123,7 +122,6 @@ critics:
     evals_per_epoch: 1
     class_balance: none
     rank_loss_weight: 0.0  # the paper's MSE alone
-    goal_check: false  # true: the state text says whether the goal holds in what is seen (ours)
   dgap:
     backbone: minilm
     num_layers: 3
@@ -140,7 +138,6 @@ critics:
     evals_per_epoch: 1
     class_balance: none
     rank_loss_weight: 0.0  # the paper's MSE alone
-    goal_check: false  # true: the state text says whether the goal holds in what is seen (ours)
   scoring:
     batch_size: 64
     quantize: true

@@ -175,9 +175,6 @@ class CriticTrainParams(Section):
     # ours, beyond the paper's MSE: weight of a pairwise ranking term over each state's rows (regression
     # critics only; 0 = the paper's loss)
     rank_loss_weight: float = Field(ge=0)
-    # ours: the state text gains "(goal check: all seen | not all seen)" from the seen list
-    # (pipeline.text.with_goal_check), in training and in scoring (the checkpoint's meta says so)
-    goal_check: bool
 
     @model_validator(mode="after")
     def _some_layer_learns(self):
@@ -204,7 +201,6 @@ TABLE1_TRAIN = dict(
     evals_per_epoch=1,
     class_balance="none",
     rank_loss_weight=0.0,
-    goal_check=False,
 )
 
 

@@ -4,7 +4,6 @@ refuses inputs rendered differently (see `check_rendering`)."""
 
 from __future__ import annotations
 
-import re
 from collections.abc import Sequence
 
 from pipeline.env.actions import NEEDED_PROPERTY, PUT_VERBS, Action
@@ -169,41 +168,3 @@ def render_critic_input(
 def candidate_text(critic_input: str) -> str:
     """The candidate's action text back out of a `render_critic_input` text."""
     return critic_input.partition(ACTION_SEP)[2].partition(NOW_SEP)[0]
-
-
-_SEEN = re.compile(r"(\w+)\((\d+)\)(?:\[([^\]]*)\])?")
-_PUT = re.compile(r"put (\d+) (\w+) (inside|on) the \w+\((\d+)\)$")
-_SET = re.compile(r"(turn on|turn off|open|close) the \w+\((\d+)\)$")
-_STATE_WORD = {"turn on": "on", "turn off": "off", "open": "open", "close": "closed"}  # as `see:` shows it
-
-
-def observed_goal_holds(text: str) -> bool | None:
-    """Whether every goal clause (pipeline.env.goals' texts) holds in what a critic text's `see:` list shows:
-    enough objects of the class `in`/`on` the target, the target in the wanted state. None when a clause is
-    not of a known form. Objects out of view count as not there, so a goal that holds can read as not holding."""
-    parts = dict(seg.partition(": ")[::2] for seg in text.partition(ACTION_SEP)[0].split(" | "))
-    seen = [(cls, int(i), (attrs or "").split(",")) for cls, i, attrs in _SEEN.findall(parts.get("see", ""))]
-    for clause in parts.get("goal", "").split(", "):
-        if m := _PUT.match(clause):
-            rel = f"{'in' if m[3] == 'inside' else 'on'} {clause.rsplit(' the ', 1)[1]}"
-            if sum(1 for cls, _, attrs in seen if cls == m[2] and rel in attrs) < int(m[1]):
-                return False
-        elif m := _SET.match(clause):
-            attrs = next((a for _, i, a in seen if i == int(m[2])), [])
-            if _STATE_WORD[m[1]] not in attrs:
-                return False
-        else:
-            return None
-    return True
-
-
-GOAL_CHECK = {True: "all seen", False: "not all seen", None: "not all seen"}
-
-
-def with_goal_check(text: str) -> str:
-    """A critic text with `observed_goal_holds` as a word after the goal part ("(goal check: all seen)"), for
-    critics trained with `goal_check`: a one-word flag a small encoder reads, where the goal and the seen
-    list it comes from are far apart in the text."""
-    state, sep, action = text.partition(ACTION_SEP)
-    head, bar, rest = state.partition(" | ")
-    return f"{head} (goal check: {GOAL_CHECK[observed_goal_holds(text)]}){bar}{rest}{sep}{action}"

@@ -226,7 +226,6 @@ def _fresh_critic(args, out_dir: Path):
         evals_per_epoch=1,
         class_balance="none",
         rank_loss_weight=0.0,
-        goal_check=False,
     )
     tokenizer, model = load_backbone(params, "feasibility")
     out_dir.mkdir(parents=True, exist_ok=True)

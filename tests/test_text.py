@@ -94,24 +94,3 @@ def test_a_verb_the_object_does_not_afford_a_put_of_what_is_not_held_and_full_ha
     full = replace(obs, holding=(("plate", 5), ("cup", 7)))
     assert candidate_now(full, "open cupboard(127)") == "cupboard(127)[open,near]; hands full"
     assert candidate_now(obs, "open cupboard(127)") == "cupboard(127)[open,near]"  # one hand is free
-
-
-def test_goal_check_flag_follows_the_goal():
-    from pipeline.text import with_goal_check
-
-    state = "goal: {} | rooms: den(1) | room: den(1) | holding: nothing | see: {} | history: none"
-    check = lambda goal, see: with_goal_check(state.format(goal, see) + " || action: done")  # noqa: E731
-    on = check("turn on the tv(5)", "tv(5)[on]")
-    assert on.startswith("goal: turn on the tv(5) (goal check: all seen) | rooms: den(1)")
-    assert on.endswith(" || action: done")
-    # each case below is "not all seen", where a rule with the condition loosened would read "all seen":
-    # the tv is off and stands *on* a stand: the relation's "on" is not the state "on"
-    assert "(goal check: not all seen) | rooms" in check("turn on the tv(5)", "tv(5)[off,on tvstand(7)]")
-    # another tv is on; the clause names tv(5), which is off
-    assert "(goal check: not all seen) | rooms" in check("turn on the tv(5)", "tv(6)[on] tv(5)[off]")
-    # two clauses, the first holds and the second does not: every clause must hold
-    both = "turn on the tv(5), open the fridge(8)"
-    assert "(goal check: all seen) | rooms" in check(both, "tv(5)[on] fridge(8)[open]")
-    assert "(goal check: not all seen) | rooms" in check(both, "tv(5)[on] fridge(8)[closed]")
-    # a clause of no known form is not read as holding
-    assert "(goal check: not all seen) | rooms" in check("make the bed(3)", "bed(3)[made]")

@@ -18,7 +18,7 @@ from __future__ import annotations
 import os
 import re
 
-from pipeline.text import ACTION_SEP, with_goal_check
+from pipeline.text import ACTION_SEP
 
 # before torch loads, for callers that skip pipeline.orchestration (which sets it too, and says why)
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -77,9 +77,7 @@ def check_positions(config, max_length: int, where: str) -> None:
         )
 
 
-def encode(
-    tokenizer, texts: list[str], max_length: int, max_candidates: int = MAX_PACK_CANDIDATES, goal_check: bool = False
-) -> list[dict]:
+def encode(tokenizer, texts: list[str], max_length: int, max_candidates: int = MAX_PACK_CANDIDATES) -> list[dict]:
     """Critic inputs as packed sequences, one state and up to `max_candidates` of its candidates each.
 
     Texts with the same state (everything before `ACTION_SEP`) share a pack, in first-seen order; a pack is
@@ -88,10 +86,7 @@ def encode(
     state and 1 for candidates. The state keeps its first `state_tokens(max_length)` tokens and a candidate
     its first `CANDIDATE_TOKENS - 1`, whatever its pack, so positions stay below `max_positions(max_length)`.
     A text without the separator is a pack alone whose state tokens (up to max_length - 2) are pooled. Each
-    pack is a dict of lists (`PACK_KEYS`) plus `rows`: the indices in `texts` of its candidates, in order.
-    `goal_check`: each text first gets `pipeline.text.with_goal_check`'s flag (critics trained with it)."""
-    if goal_check:
-        texts = [with_goal_check(t) for t in texts]
+    pack is a dict of lists (`PACK_KEYS`) plus `rows`: the indices in `texts` of its candidates, in order."""
     budget, state_budget = CANDIDATE_TOKENS, state_tokens(max_length)
     parts = [split_state_action(t) for t in texts]
     states = list(dict.fromkeys(s for s, _ in parts))

@@ -178,7 +178,6 @@ class _Critic:
             texts,
             self.max_length,
             min(MAX_PACK_CANDIDATES, self.batch_size),
-            goal_check=bool(self.meta.get("goal_check", False)),
         )
         packs.sort(key=lambda p: len(p["input_ids"]))  # similar lengths per batch: little padding
         batches: list[list[dict]] = []

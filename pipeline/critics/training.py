@@ -129,14 +129,13 @@ def _dataset(
     tokenizer,
     max_length: int,
     weights: np.ndarray | None = None,
-    goal_check: bool = False,
 ):
     """One example per pack (`encode`): the rows of one state together, with their labels (and weights)."""
     from datasets import Dataset
 
     labels = labels_for(df, kind)
     examples = []
-    for pack in encode(tokenizer, df["text"].tolist(), max_length, goal_check=goal_check):
+    for pack in encode(tokenizer, df["text"].tolist(), max_length):
         ex = {k: pack[k] for k in PACK_KEYS}
         ex["labels"] = [float(labels[i]) for i in pack["rows"]]
         if weights is not None:
@@ -254,7 +253,7 @@ def _train_critic(
     check_positions(model.encoder.config, params.max_length, f"{kind} critic backbone {params.backbone!r}")
     # validation is weighted alike, so the kept checkpoint is the best on the balanced loss
     train_ds, val_ds = (
-        _dataset(d, kind, tokenizer, params.max_length, row_weights(d, kind, params.class_balance), params.goal_check)
+        _dataset(d, kind, tokenizer, params.max_length, row_weights(d, kind, params.class_balance))
         for d in (train, val)
     )
     n_tokens = int(np.sum(train_ds["length"]))
@@ -335,7 +334,6 @@ def _train_critic(
             "num_layers": int(model.encoder.config.num_hidden_layers),
             "frozen_layers": params.frozen_layers,
             "max_length": params.max_length,
-            "goal_check": params.goal_check,
             "label_center": spec.label_center,
             "label_scale": spec.label_scale,
             "train_rows": len(train),

@@ -247,18 +247,3 @@ def test_bench_script_compares_packed_with_pair_encoding(trained, tmp_path):
         for mode in ("per_step", "bulk"):
             e = enc["score_cold"][q][mode]
             assert e["old"]["candidates"] == e["new"]["candidates"] == 12 and e["ratio_new_over_old"] > 0
-
-
-def test_a_goal_check_critic_scores_the_flagged_text(trained, tmp_path):
-    from pipeline.text import with_goal_check
-
-    d = _copy(trained["cq"], tmp_path)
-    meta = json.loads((d / META_FILE).read_text())
-    assert meta["goal_check"] is False
-    (d / META_FILE).write_text(json.dumps({**meta, "goal_check": True}))
-    plain, flagged = load_critic(trained["cq"]), load_critic(d)
-    state = "goal: put 1 plate on the sink(120) | rooms: kitchen(1) | room: kitchen(1) | holding: nothing | see: {}"
-    texts = [state.format(see) + " | history: none || action: done" for see in ("plate(3)[on sink(120)]", "sink(120)")]
-    assert "(goal check: all seen)" in with_goal_check(texts[0])
-    assert np.allclose(flagged.score(texts), plain.score([with_goal_check(t) for t in texts]), atol=1e-5)
-    assert not np.allclose(flagged.score(texts), plain.score(texts), atol=1e-5)
