@@ -44,20 +44,12 @@ def main() -> None:
     from pipeline.critics import expert_cache
     from pipeline.critics.base import critic_dirs
     from pipeline.evaluation import runner
-    from pipeline.evaluation.flow import episode_rows, make_spec
+    from pipeline.evaluation.flow import episode_rows, spec_from_tuning
     from pipeline.tasks.expert import expert_plan_from
 
     params = load_params()
     tuning = json.loads(Path("reports/tuning.json").read_text())
-    spec = make_spec(
-        params,
-        "models/planner",
-        critic_dirs(["feasibility", "quality"]),
-        tuning["tau"],
-        tuning["beta"],
-        tuning.get("dgap_threshold"),
-        tuning.get("feasibility_threshold"),
-    )
+    spec = spec_from_tuning(params, "models/planner", critic_dirs(["feasibility", "quality"]), tuning)
     rows = episode_rows("data/episodes", "validation", args.episodes)
     import pipeline.critics.oracle as oracle
 

@@ -30,7 +30,7 @@ import psutil  # noqa: E402
 import pipeline.orchestration  # noqa: E402,F401  (first: Prefect's settings before Prefect is imported)
 from pipeline.config import load_params  # noqa: E402
 from pipeline.critics.base import critic_dirs  # noqa: E402
-from pipeline.evaluation.flow import episode_rows, make_spec  # noqa: E402
+from pipeline.evaluation.flow import episode_rows, spec_from_tuning  # noqa: E402
 from pipeline.evaluation.runner import run_jobs  # noqa: E402
 from pipeline.records import read_records  # noqa: E402
 
@@ -48,15 +48,7 @@ def main() -> None:
 
     params = load_params()
     tuning = json.loads(Path("reports/tuning.json").read_text())
-    spec = make_spec(
-        params,
-        "models/planner",
-        {} if args.no_critics else critic_dirs(tune=True),
-        tuning["tau"],
-        tuning["beta"],
-        tuning.get("dgap_threshold"),
-        tuning.get("feasibility_threshold"),
-    )
+    spec = spec_from_tuning(params, "models/planner", {} if args.no_critics else critic_dirs(tune=True), tuning)
     rows = {args.split: episode_rows("data/episodes", args.split, args.episodes)}
     runs = []
     units = math.ceil(len(rows[args.split]) / args.chunk_size)

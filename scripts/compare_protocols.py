@@ -35,7 +35,7 @@ import pipeline.orchestration  # noqa: E402,F401  (first: Prefect's settings bef
 def run(args) -> None:
     from pipeline.config import load_params
     from pipeline.critics.base import critic_dirs
-    from pipeline.evaluation.flow import episode_rows, make_spec
+    from pipeline.evaluation.flow import episode_rows, spec_from_tuning
     from pipeline.evaluation.runner import run_jobs
 
     params = load_params()
@@ -53,16 +53,9 @@ def run(args) -> None:
         if not sep or name not in dirs:
             raise SystemExit(f"--critic-dir {item!r}: expected NAME=DIR with NAME one of {sorted(dirs)}")
         dirs[name] = path
-    spec = make_spec(
-        params,
-        "models/planner",
-        dirs,
-        tuning["tau"],
-        tuning["beta"],
-        tuning.get("dgap_threshold"),
-        tuning.get("feasibility_threshold"),
+    spec = dataclasses.replace(
+        spec_from_tuning(params, "models/planner", dirs, tuning), program_writer_dir=args.program_writer
     )
-    spec = dataclasses.replace(spec, program_writer_dir=args.program_writer)
     rows = {"validation": episode_rows("data/episodes", "validation", args.episodes)}
     run_jobs(
         [(m, "validation") for m in args.methods],

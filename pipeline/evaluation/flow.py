@@ -65,6 +65,19 @@ def make_spec(
     )
 
 
+def spec_from_tuning(params: Params, planner_dir: str, critic_dirs: dict[str, str], tuning: dict) -> EvalSpec:
+    """`make_spec` with the values the `tune` stage chose (`reports/tuning.json`, read as a dict)."""
+    return make_spec(
+        params,
+        planner_dir,
+        critic_dirs,
+        tuning["tau"],
+        tuning["beta"],
+        tuning.get("dgap_threshold"),
+        tuning.get("feasibility_threshold"),
+    )
+
+
 @flow(name="tune-tau-beta", log_prints=False, persist_result=False)
 def tune_flow(
     params: Params,
@@ -196,16 +209,7 @@ def evaluate_flow(
     tuning = json.loads(Path(tuning_path).read_text())
     ev = params.evaluation
     rows = {s: episode_rows(episodes_dir, s, ev.episodes_per_split) for s in splits}
-    spec = make_spec(
-        params,
-        planner_dir,
-        critic_dirs,
-        tuning["tau"],
-        tuning["beta"],
-        tuning.get("dgap_threshold"),
-        tuning.get("feasibility_threshold"),
-    )
-    spec = replace(spec, program_writer_dir=program_writer_dir)
+    spec = replace(spec_from_tuning(params, planner_dir, critic_dirs, tuning), program_writer_dir=program_writer_dir)
     jobs = [(m, s) for m in methods for s in splits]
     paths = run_jobs(
         jobs, rows, spec, records_dir, task_runner=ev.task_runner, workers=ev.workers, dask_address=ev.dask_address

@@ -23,6 +23,20 @@ def test_the_tuned_cf_threshold_reaches_the_agents_spec():
     assert make_spec(p, "m", {}, 5.0, 1.0, feasibility_threshold=0.7).evaluation["feasibility_threshold"] == 0.7
 
 
+def test_the_spec_takes_every_tuned_value_from_the_tuning_report():
+    from pipeline.evaluation.flow import spec_from_tuning
+    from tests.params_helpers import default_params
+
+    p = default_params()
+    tuning = {"tau": 6.5, "beta": 4.0, "dgap_threshold": 3.5, "feasibility_threshold": 0.7, "validation_sr": 20.0}
+    spec = spec_from_tuning(p, "m", {"quality": "q"}, tuning)
+    assert (spec.tau, spec.beta, spec.dgap_threshold, spec.evaluation["feasibility_threshold"]) == (6.5, 4.0, 3.5, 0.7)
+    assert spec.critic_dirs == {"quality": "q"} and spec.planner_dir == "m"
+    older = spec_from_tuning(p, "m", {}, {"tau": 6.5, "beta": 4.0})  # a report from before the C_F threshold was tuned
+    assert older.dgap_threshold is None
+    assert older.evaluation["feasibility_threshold"] == p.evaluation.feasibility_threshold
+
+
 def test_cf_threshold_grid_values_must_be_probabilities():
     import pytest
 
