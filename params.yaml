@@ -105,7 +105,6 @@ critics:
     max_val_rows: 600
     evals_per_epoch: 1
     class_balance: verb  # feasible rows of open/close/switch... weighted up to their verb's infeasible ones
-    rank_loss_weight: 0.0
   quality:
     backbone: minilm
     num_layers: 3
@@ -121,7 +120,6 @@ critics:
     max_val_rows: 600
     evals_per_epoch: 1
     class_balance: none
-    rank_loss_weight: 0.0  # the paper's MSE alone
   dgap:
     backbone: minilm
     num_layers: 3
@@ -137,7 +135,6 @@ critics:
     max_val_rows: 600
     evals_per_epoch: 1
     class_balance: none
-    rank_loss_weight: 0.0  # the paper's MSE alone
   scoring:
     batch_size: 64
     quantize: true

@@ -172,9 +172,6 @@ class CriticTrainParams(Section):
     # "verb" (C_F): where a candidate verb has fewer feasible than infeasible rows, its feasible rows are
     # weighted up to the same total (critics.training.row_weights)
     class_balance: Literal["none", "verb"]
-    # ours, beyond the paper's MSE: weight of a pairwise ranking term over each state's rows (regression
-    # critics only; 0 = the paper's loss)
-    rank_loss_weight: float = Field(ge=0)
 
     @model_validator(mode="after")
     def _some_layer_learns(self):
@@ -200,7 +197,6 @@ TABLE1_TRAIN = dict(
     max_val_rows=None,
     evals_per_epoch=1,
     class_balance="none",
-    rank_loss_weight=0.0,
 )
 
 
@@ -220,12 +216,6 @@ class CriticsParams(Section):
     quality: CriticTrainParams
     dgap: CriticTrainParams
     scoring: CriticScoringParams
-
-    @model_validator(mode="after")
-    def _rank_loss_regression_only(self):
-        if self.feasibility.rank_loss_weight:
-            raise ValueError("critics.feasibility.rank_loss_weight: C_F is a classifier; ranking is for C_Q and DGAP")
-        return self
 
     def train_params(self, critic: Literal["feasibility", "quality", "dgap"]) -> CriticTrainParams:
         """The parameters critic `critic` trains with, after the preset."""

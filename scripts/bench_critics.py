@@ -225,7 +225,6 @@ def _fresh_critic(args, out_dir: Path):
         max_val_rows=None,
         evals_per_epoch=1,
         class_balance="none",
-        rank_loss_weight=0.0,
     )
     tokenizer, model = load_backbone(params, "feasibility")
     out_dir.mkdir(parents=True, exist_ok=True)

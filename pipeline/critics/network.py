@@ -35,26 +35,6 @@ def resolve_backbone(backbone: str) -> str:
     return backbone
 
 
-RANK_SCALE = 5.0  # per scaled label unit: a pair's term fades once the better row leads by about 2 label points
-
-
-def pairwise_rank_loss(logits, labels, pack_of, weights=None) -> "torch.Tensor":
-    """RankNet's logistic loss over the pairs of candidates of one pack (one state) whose labels differ:
-    mean of softplus(-RANK_SCALE x (s_better - s_worse)), pairs weighted by the product of their row weights.
-    The regression loss fixes a score's level; this term only orders a state's candidates, which is what
-    C_Q's use (pick the best of a step's candidates) and its `expert_top1` metric need."""
-    same = pack_of.unsqueeze(1) == pack_of.unsqueeze(0)
-    better = same & (labels.unsqueeze(1) > labels.unsqueeze(0) + 1e-6)  # [i, j]: i's label above j's
-    if not bool(better.any()):
-        return logits.sum() * 0.0
-    terms = torch.nn.functional.softplus(-RANK_SCALE * (logits.unsqueeze(1) - logits.unsqueeze(0)))
-    pair_w = better.to(logits.dtype)
-    if weights is not None:
-        w = weights.to(logits.dtype).view_as(logits)
-        pair_w = pair_w * w.unsqueeze(1) * w.unsqueeze(0)
-    return (terms * pair_w).sum() / pair_w.sum()
-
-
 class CandidatePooledCritic(torch.nn.Module):
     """An encoder (BERT, RoBERTa, ...) over packed sequences and one linear output on the mean of each
     candidate's token states; `logits` holds one value per candidate, pack by pack in candidate order."""
@@ -72,8 +52,6 @@ class CandidatePooledCritic(torch.nn.Module):
         # divided by r x the batch's packs, so every row weighs the same whichever batch it lands in (packs
         # hold 1 to MAX_PACK_CANDIDATES rows); training sets r to its rows per pack.
         self.rows_per_pack: float | None = None
-        # Weight of the within-pack pairwise ranking term (`pairwise_rank_loss`); set while training only.
-        self.rank_weight = 0.0
         # Blocks whose outputs come precomputed as `lower_states` (`layer_cache`); set while training only.
         self.frozen_layers = 0
 
@@ -102,12 +80,10 @@ class CandidatePooledCritic(torch.nn.Module):
                 input_ids=input_ids, attention_mask=mask, position_ids=position_ids + self.position_offset, **extra
             ).last_hidden_state
         n = max(1, int(candidate_ids.max()))
-        pack_of = torch.arange(input_ids.shape[0], device=input_ids.device)  # each logit's pack (= its state)
         onehot = (candidate_ids.unsqueeze(-1) == torch.arange(1, n + 1, device=candidate_ids.device)).to(states.dtype)
         counts = onehot.sum(1)  # [batch, n]
         pooled = torch.einsum("blk,blh->bkh", onehot, states) / counts.clamp(min=1.0).unsqueeze(-1)
         logits = self.head(self.dropout(pooled[counts > 0])).squeeze(-1)
-        pack_of = pack_of.unsqueeze(1).expand_as(counts)[counts > 0]
         if labels is None:
             return {"logits": logits}
         labels = labels.to(logits.dtype).view_as(logits)
@@ -121,8 +97,6 @@ class CandidatePooledCritic(torch.nn.Module):
             loss = loss.sum() / (self.rows_per_pack * input_ids.shape[0])
         else:
             loss = loss.mean() if weights is None else loss.sum() / weights.sum()
-        if self.rank_weight:
-            loss = loss + self.rank_weight * pairwise_rank_loss(logits, labels, pack_of, weights)
         return {"loss": loss, "logits": logits}
 
     def save(self, out_dir: Path) -> None:

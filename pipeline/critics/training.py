@@ -304,7 +304,6 @@ def _train_critic(
             label_names=["labels"],
         )
         model.rows_per_pack = len(train) / len(train_ds)  # row weights have mean 1, so this is unbiased
-        model.rank_weight = params.rank_loss_weight
         trainer = Trainer(
             model=model,
             args=args,
@@ -317,7 +316,7 @@ def _train_critic(
         t0 = time.time()
         trainer.train()
         train_seconds = time.time() - t0
-        model.rows_per_pack, model.rank_weight, model.frozen_layers = None, 0.0, 0
+        model.rows_per_pack, model.frozen_layers = None, 0
         val_metrics = _best_eval(trainer)
         tmp.mkdir(parents=True, exist_ok=True)
         model.save(tmp)
@@ -329,7 +328,7 @@ def _train_critic(
             "rendering_version": CRITIC_RENDERING_VERSION,
             "input_format": INPUT_FORMAT,
             "architecture": ARCHITECTURE,
-            "loss": spec.loss + ("" if spec.loss == "bce" or not params.rank_loss_weight else " + pairwise rank"),
+            "loss": spec.loss,
             "backbone": params.backbone,
             "num_layers": int(model.encoder.config.num_hidden_layers),
             "frozen_layers": params.frozen_layers,

@@ -270,15 +270,6 @@ def test_table1_preset():
     assert cpu.train_params("quality") == cpu.quality  # no preset: params.yaml's own section
 
 
-def test_rank_loss_is_for_the_regression_critics_only():
-    from pipeline.config import ParamsError
-
-    assert default_params(critics={"quality": {"rank_loss_weight": 1.0}}).critics.quality.rank_loss_weight == 1.0
-    with pytest.raises(ParamsError, match="critics.feasibility.rank_loss_weight"):
-        default_params(critics={"feasibility": {"rank_loss_weight": 1.0}})
-    assert default_params(critics={"preset": "table1"}).critics.train_params("quality").rank_loss_weight == 0.0
-
-
 def test_a_critic_directory_of_another_kind_is_refused(trained):
     with pytest.raises(ValueError, match="expected a quality critic, found kind 'feasibility'"):
         evaluate_critics({"quality": trained["cf"]}, {"novel_scenes": trained["test"]})
