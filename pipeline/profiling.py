@@ -26,7 +26,7 @@ TINY_PARAMS: dict = {
     },
     "planner": {
         "local": {
-            "epochs": 30.0,  # ~300 steps: after 1 epoch the first proposal is `done`, every episode ends at step 0
+            "epochs": 30.0,  # ~400 steps on 200 examples (one epoch: 13)
             "max_train_examples": 200,
             "dagger": {"validation_episodes": 2},
         },

@@ -154,8 +154,8 @@ def main() -> None:
     config.append(("episodes.apartment_dir", raw["episodes"]["apartment_dir"], str(SCENES)))
     notes = [
         f"The {len(needed)} stages took {total / 60:.1f} min in all, from a fresh copy to the last stage.",
-        "`planner.local.epochs` is raised, not cut: trained for fewer steps, the planner's first proposal is"
-        " `done`, and the evaluation stages would profile episodes that end before their first step.",
+        "`planner.local.epochs` is raised, not cut: on its 200 examples one epoch is 13 steps, and 30 give the"
+        " tiny planner about 400, so the evaluation stages profile a planner that has learned something.",
     ]
     if dirty:
         commit += " with uncommitted changes (--worktree)"
