@@ -10,6 +10,22 @@ from pipeline.text import render_critic_input, short_action
 from tests.fixtures import kitchen_episode
 
 
+def synthesize_train(episodes, planner, similarity, *, negatives: int, suboptimal: int, beam: int):
+    """`synthesize` of a train split, every state, with the part sizes a test names."""
+    return synthesize(
+        episodes,
+        "train",
+        planner,
+        seed=0,
+        max_states=None,
+        negatives_per_state=negatives,
+        suboptimal_per_state=suboptimal,
+        beam_candidates=beam,
+        similarity=similarity,
+        progress=False,
+    )
+
+
 @pytest.fixture(scope="module")
 def similarity():
     return SentenceSimilarity()
@@ -18,18 +34,7 @@ def similarity():
 @pytest.fixture(scope="module")
 def data(similarity):
     eps = [kitchen_episode(2, "k2"), kitchen_episode(1, "t1", into="table")]
-    return eps, synthesize(
-        eps,
-        "train",
-        None,
-        seed=0,
-        max_states=None,
-        negatives_per_state=6,
-        suboptimal_per_state=3,
-        beam_candidates=0,
-        similarity=similarity,
-        progress=False,
-    )
+    return eps, synthesize_train(eps, None, similarity, negatives=6, suboptimal=3, beam=0)
 
 
 def test_parts_and_ranges(data):
@@ -60,18 +65,7 @@ class _RecordingPlanner:
 def test_the_beam_is_asked_without_the_stop(similarity):
     planner = _RecordingPlanner()
     ep = kitchen_episode(1, "beam")
-    synthesize(
-        [ep],
-        "train",
-        planner,
-        seed=0,
-        max_states=None,
-        negatives_per_state=3,
-        suboptimal_per_state=3,
-        beam_candidates=2,
-        similarity=similarity,
-        progress=False,
-    )
+    synthesize_train([ep], planner, similarity, negatives=3, suboptimal=3, beam=2)
     assert planner.allow_stop and not any(planner.allow_stop)
 
 
@@ -209,18 +203,7 @@ def test_taking_back_what_was_just_put_is_a_feasible_row_at_the_floor(similarity
     from pipeline.critics.synthesis import undo_candidates
 
     ep = kitchen_episode(2, "undo", into="table")
-    df, _ = synthesize(
-        [ep],
-        "train",
-        None,
-        seed=0,
-        max_states=None,
-        negatives_per_state=0,
-        suboptimal_per_state=2,
-        beam_candidates=0,
-        similarity=similarity,
-        progress=False,
-    )
+    df, _ = synthesize_train([ep], None, similarity, negatives=0, suboptimal=2, beam=0)
     undo = df[df.perturbation.str.startswith("undo_")]
     # two puts, the second one ending the episode (no state after it): grab now, walk, grab after the walk
     assert sorted(undo.perturbation) == ["undo_grab"] * 2 + ["undo_walk"]
