@@ -77,8 +77,8 @@ def train_critic_flow(
     report_path: str,
     curves_dir: str,
 ) -> dict:
-    """One critic of kind `kind` into `out_dir`, its dvclive training curves into `curves_dir` (the stage's
-    plots), both written atomically."""
+    """One critic of kind `kind` into `out_dir`, its training curves (dvclive's file layout) into `curves_dir`
+    (the stage's plots), both written atomically."""
     from pipeline.critics.training import load_critic_data, train_critic
 
     train = load_critic_data(Path(data_dir) / "train.parquet")

@@ -6,15 +6,14 @@
 - DGAP's critic (dgap): one output, MSE, on every row (0-10): feasibility and quality in one score.
 
 Training packs the rows of one state as scoring does (`pipeline.critics.encoding.encode`); the loss is over all
-candidates of the batch (`pipeline.critics.network.CandidatePooledCritic`). The training curves go to dvclive's
-files (`training_curves_callback`).
+candidates of the batch (`pipeline.critics.network.CandidatePooledCritic`). The training curves go to files in
+dvclive's layout (`training_curves_callback`).
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
 import time
 from pathlib import Path
@@ -191,41 +190,51 @@ def _curve_name(key: str) -> str | None:
 
 
 def training_curves_callback(curves_dir: str | Path):
-    """A Trainer callback writing dvclive's `curves_dir`/metrics.json (the last values) and
-    `curves_dir`/plots/metrics/{train,eval}/<name>.tsv (columns step, name), one row per Trainer log at its
-    global step. It only writes these files: no DVC repo is opened, so no experiment, `git add`, dvc.yaml,
-    params.yaml, Studio post or signal file under .dvc/tmp (what dvclive.Live may do besides, inside a DVC repo)."""
-    from dvclive import Live
+    """A Trainer callback writing dvclive's file layout: `curves_dir`/plots/metrics/{train,eval}/<name>.tsv
+    (columns step, name; one row per Trainer log at its global step) and `curves_dir`/metrics.json (the last
+    values, nested by the name's parts, and the step), which DVC's `plots` and `metrics` read. It writes these
+    files only: dvclive's Live opens the DVC repo inside `dvc repro` (DVC then writes under .dvc/tmp) and has no
+    public option not to."""
     from transformers import TrainerCallback
 
-    class FilesOnlyLive(Live):
-        # Live has no option to skip opening the DVC repo or Studio (only the process-wide DVC_STUDIO_OFFLINE)
-        def _init_dvc(self):
-            self._dvc_file = os.path.join(self.dir, "dvc.yaml")  # never written (dvcyaml=False)
-
-        def _init_studio(self):
-            self._studio_events_to_skip = {"start", "data", "done"}
-
-        def post_data_to_studio(self):
-            pass
+    root = Path(curves_dir)
+    shutil.rmtree(root / "plots" / "metrics", ignore_errors=True)  # a fresh run's curves only, as dvclive's Live
+    (root / "metrics.json").unlink(missing_ok=True)
 
     class CurvesCallback(TrainerCallback):
-        def __init__(self, live: Live):
-            self.live = live
+        def __init__(self):
+            self.last: dict[str, float] = {}
+            self.step = 0
 
         def on_log(self, args, state, control, logs=None, **kwargs):
-            self.live.step = state.global_step
+            self.step = state.global_step
             for key, value in (logs or {}).items():
                 name = _curve_name(key)
-                if name is not None and isinstance(value, (int, float)) and math.isfinite(value):
-                    self.live.log_metric(name, float(value))
-            self.live.sync()  # metrics.json; Live.next_step would also write a signal file under .dvc/tmp
+                if name is None or not isinstance(value, (int, float)) or not math.isfinite(value):
+                    continue
+                tsv = root / "plots" / "metrics" / f"{name}.tsv"
+                tsv.parent.mkdir(parents=True, exist_ok=True)
+                metric = name.rsplit("/", 1)[1]
+                with tsv.open("a") as f:
+                    if f.tell() == 0:
+                        f.write(f"step\t{metric}\n")
+                    f.write(f"{self.step}\t{float(value)!r}\n")
+                self.last[name] = float(value)
+            self._write_summary()
 
         def on_train_end(self, args, state, control, **kwargs):
-            self.live.sync()  # not Live.end, which may save an experiment and `git add` inside `dvc exp run`
+            self._write_summary()
 
-    live = FilesOnlyLive(str(curves_dir), save_dvc_exp=False, dvcyaml=False, report=None, monitor_system=False)
-    return CurvesCallback(live)
+        def _write_summary(self):
+            summary: dict = {}
+            for name, value in self.last.items():
+                group, metric = name.split("/", 1)
+                summary.setdefault(group, {})[metric] = value
+            summary["step"] = self.step
+            root.mkdir(parents=True, exist_ok=True)
+            (root / "metrics.json").write_text(json.dumps(summary, indent=4) + "\n")
+
+    return CurvesCallback()
 
 
 def _train_critic(
