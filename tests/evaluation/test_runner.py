@@ -232,3 +232,13 @@ def test_process_workers_use_the_flows_prefect_api_not_their_own():
     with prefect_harness():
         mine, seen = probe()
     assert seen == mine and "PREFECT_API_URL" not in os.environ
+
+
+def test_a_pool_without_a_worker_count_is_refused():
+    import pytest
+
+    from pipeline.evaluation.runner import make_task_runner
+
+    with pytest.raises(ValueError, match="evaluation.workers"):
+        make_task_runner("processes", None)
+    assert make_task_runner("sequential", None) is None  # no pool: no count needed
