@@ -234,10 +234,10 @@ stages:
       metrics:
         - reports/critic_${key}_train.json:
             cache: false
-        - reports/training/${key}/metrics.json:  # dvclive: the last logged values
+        - reports/training/${key}/metrics.json:  # dvclive's layout: the last logged values
             cache: false
       plots:
-        - reports/training/${key}/plots/metrics:  # dvclive: train/ and eval/<metric>.tsv per logged step
+        - reports/training/${key}/plots/metrics:  # dvclive's layout: train/ and eval/<metric>.tsv per logged step
             cache: false
             x: step
 
@@ -432,7 +432,7 @@ stages:
           y: sr
           template: bar_horizontal
 
-# Training curves of the critics (dvclive, see train_critic), x = the Trainer's step:
+# Training curves of the critics (dvclive's file layout, see train_critic), x = the Trainer's step:
 # `dvc plots show` / `dvc plots diff` draw the train and validation loss and the validation metrics per critic.
 plots:
   - cf_loss:
