@@ -115,13 +115,14 @@ def main() -> None:
     import pandas as pd
     from transformers import AutoTokenizer
 
+    from pipeline.critics.base import CRITICS
     from pipeline.tasks.splits import load_split
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out", type=Path)
     ap.add_argument("--data", type=Path, default=Path("data/critic_data"))
     ap.add_argument("--episodes", type=Path, default=Path("data/episodes"))
-    ap.add_argument("--tokenizer", default="models/cq")
+    ap.add_argument("--tokenizer", default=CRITICS["quality"].model_dir)
     args = ap.parse_args()
 
     tok = AutoTokenizer.from_pretrained(args.tokenizer)
