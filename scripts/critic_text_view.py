@@ -115,17 +115,20 @@ def main() -> None:
     import pandas as pd
     from transformers import AutoTokenizer
 
-    from pipeline.critics.base import CRITICS
+    from pipeline.config import load_params
+    from pipeline.critics.network import resolve_backbone
     from pipeline.tasks.splits import load_split
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out", type=Path)
     ap.add_argument("--data", type=Path, default=Path("data/critic_data"))
     ap.add_argument("--episodes", type=Path, default=Path("data/episodes"))
-    ap.add_argument("--tokenizer", default=CRITICS["quality"].model_dir)
+    ap.add_argument("--tokenizer", help="a tokenizer's directory (default: C_Q's backbone in params.yaml)")
     args = ap.parse_args()
 
-    tok = AutoTokenizer.from_pretrained(args.tokenizer)
+    tok = AutoTokenizer.from_pretrained(
+        args.tokenizer or resolve_backbone(load_params("params.yaml").critics.train_params("quality").backbone)
+    )
     args.out.mkdir(parents=True, exist_ok=True)
     stats = {}
     for split in ("train", "validation"):
