@@ -12,6 +12,9 @@ tokenizer.
   python scripts/critic_text_view.py --bench OUT.json CRITIC_A DATA_A CRITIC_B DATA_B
       online scoring time (int8, one thread, one call per state as an agent's step makes it, cache cleared)
       of each critic on its own validation rows, A and B interleaved, 3 rounds: the median seconds each
+  python scripts/critic_text_view.py --paired OUT.json CRITIC_A DATA_A CRITIC_B DATA_B
+      the two critics on the same validation rows (B's the rewritten A's, row for row), paired: C_F per row
+      (correct at 0.5), C_Q per state (expert's row ranked first), exact McNemar on the discordant ones
 """
 
 from __future__ import annotations
@@ -105,11 +108,55 @@ def bench(out: Path, a_critic: Path, a_data: Path, b_critic: Path, b_data: Path,
     return result
 
 
+def paired(out: Path, a_critic: Path, a_data: Path, b_critic: Path, b_data: Path) -> dict:
+    import numpy as np
+    import pandas as pd
+
+    from pipeline.config import load_params
+    from pipeline.critics.evaluation import expert_top1, state_groups
+    from pipeline.critics.scorer import load_critic_from_params
+    from pipeline.critics.training import critic_rows
+    from pipeline.reports.stats import mcnemar_exact
+
+    scoring = load_params().critics.scoring
+    critics = [load_critic_from_params(d, scoring) for d in (a_critic, b_critic)]
+    kind = "feasibility" if hasattr(critics[0], "p_feasible") else "quality"
+    frames = [pd.read_parquet(d / "validation.parquet") for d in (a_data, b_data)]
+    if not frames[0].drop(columns="text").equals(frames[1].drop(columns="text")):
+        raise SystemExit(f"{b_data} is not {a_data} rewritten row for row: only the text may differ")
+    frames = [critic_rows(f, kind).reset_index(drop=True) for f in frames]  # C_Q: the feasible rows, as evaluated
+    groups = state_groups(frames[0])  # A's states: two full states may share one shortened text
+    outcomes = []
+    for critic, df in zip(critics, frames):
+        if kind == "feasibility":
+            outcomes.append((critic.p_feasible(df["text"].tolist()) >= 0.5) == df["feasible"].to_numpy().astype(bool))
+        else:
+            scores = np.asarray(critic.score(df["text"].tolist()))
+            per_state = [expert_top1(df.iloc[idx], scores[idx]) for idx in groups]
+            outcomes.append(np.array([top1 == 1.0 for top1, ranked in per_state if ranked]))
+    a, b = outcomes
+    only_a, only_b = int((a & ~b).sum()), int((~a & b).sum())
+    result = {
+        "kind": kind,
+        "unit": "row" if kind == "feasibility" else "state",
+        "n": len(a),
+        "a": {"critic": str(a_critic), "data": str(a_data), "correct": int(a.sum())},
+        "b": {"critic": str(b_critic), "data": str(b_data), "correct": int(b.sum())},
+        "only_a": only_a,
+        "only_b": only_b,
+        "mcnemar_p": mcnemar_exact(only_a, only_b),
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(json.dumps(result, indent=2))
+    return result
+
+
 def main() -> None:
-    if len(sys.argv) > 1 and sys.argv[1] == "--bench":
+    if len(sys.argv) > 1 and sys.argv[1] in ("--bench", "--paired"):
         if len(sys.argv) != 7:
-            raise SystemExit("usage: critic_text_view.py --bench OUT.json CRITIC_A DATA_A CRITIC_B DATA_B")
-        bench(*map(Path, sys.argv[2:7]))
+            raise SystemExit(f"usage: critic_text_view.py {sys.argv[1]} OUT.json CRITIC_A DATA_A CRITIC_B DATA_B")
+        (bench if sys.argv[1] == "--bench" else paired)(*map(Path, sys.argv[2:7]))
         return
     import numpy as np
     import pandas as pd
