@@ -3,14 +3,16 @@
 It makes the same choices as transformers' `generate(num_beams=k, num_return_sequences=k, length_penalty=0.0,
 early_stopping=True)` with `GroundedActionLogitsProcessor` (the same top-2k selection, the same finished-beam
 merge, the same stopping rule, tensor for tensor, so ties break alike), with three differences in how the work is
-done: the prompt is run once for all beams; the grammar's mask is one gather from a table of its states; and a
+done: the prompt is run once for all beams; the grammar's mask is one gather from a table of its states; a
 token the grammar forces on every running beam (`(` after a name, `)` after an id) is fed to the model together
-with the token before it, so that it costs no model call of its own.
+with the token before it, so that it costs no model call of its own; and the keys and values live in one buffer
+per layer sized for the whole search (`BeamCacheLayer`), so a step neither concatenates nor copies the prompt's.
 """
 
 from __future__ import annotations
 
 import torch
+from transformers.cache_utils import Cache, DynamicLayer
 
 NEG = -1.0e9  # transformers' "very large negative" for unused beams and finished ones
 
@@ -50,6 +52,47 @@ class GrammarTable:
         return None if tok is None or tok == self.p.eos else tok
 
 
+class BeamCacheLayer(DynamicLayer):
+    """One layer's keys and values for `beams` beams of one prompt, in a buffer of `capacity` positions: a step
+    writes in place, and a reorder moves only the generated positions, since every beam shares the prompt's."""
+
+    def __init__(self, prompt_layer: DynamicLayer, beams: int, capacity: int):
+        super().__init__()
+        keys, values = prompt_layer.keys, prompt_layer.values  # [1, heads, prompt, head_dim]
+        self.prompt = self.length = keys.shape[-2]
+        shape = (beams, keys.shape[1], capacity, keys.shape[-1])
+        self.key_buffer, self.value_buffer = keys.new_empty(shape), values.new_empty(shape)
+        self.key_buffer[:, :, : self.prompt] = keys
+        self.value_buffer[:, :, : self.prompt] = values
+        self.device, self.is_initialized = keys.device, True
+        self._views()
+
+    def _views(self) -> None:
+        self.keys = self.key_buffer[:, :, : self.length]
+        self.values = self.value_buffer[:, :, : self.length]
+
+    def update(self, key_states: torch.Tensor, value_states: torch.Tensor, *args, **kwargs):
+        end = self.length + key_states.shape[-2]
+        self.key_buffer[:, :, self.length : end] = key_states
+        self.value_buffer[:, :, self.length : end] = value_states
+        self.length = end
+        self._views()
+        return self.keys, self.values
+
+    def get_seq_length(self) -> int:
+        return self.length
+
+    def crop(self, tokens_to_remove: int) -> None:
+        self.length -= abs(tokens_to_remove)
+        self._views()
+
+    def reorder_cache(self, beam_idx: torch.LongTensor) -> None:
+        start, end = self.prompt, self.length
+        if end > start:
+            self.key_buffer[:, :, start:end] = self.key_buffer[beam_idx, :, start:end]
+            self.value_buffer[:, :, start:end] = self.value_buffer[beam_idx, :, start:end]
+
+
 def grounded_beam_search(
     model, prompt: torch.Tensor, k: int, grammar: GrammarTable, max_new_tokens: int, pad_id: int | None
 ) -> list[tuple[list[int], float]]:
@@ -70,8 +113,7 @@ def grounded_beam_search(
     improvable = True
 
     out = model(prompt, use_cache=True)
-    cache = out.cache
-    cache.batch_repeat_interleave(k)
+    cache = Cache(layers=[BeamCacheLayer(layer, k, max_length + 1) for layer in out.cache.layers])
     logits = out.logits[:, -1].float().expand(k, -1)
     ahead = None  # logits one token further, when the forced token was fed with the one before it
     cur_len = n_prompt
