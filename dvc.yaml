@@ -302,6 +302,7 @@ stages:
       - &critic_network pipeline/critics/network.py
       - &layer_cache pipeline/critics/layer_cache.py
       - &scorer pipeline/critics/scorer.py
+      - &quantization pipeline/critics/quantization.py
       - &oracle pipeline/critics/oracle.py
       - &expert_cache pipeline/critics/expert_cache.py
       - &expert pipeline/tasks/expert.py
@@ -351,6 +352,7 @@ stages:
       - *critic_network
       - *layer_cache
       - *scorer
+      - *quantization
       - *oracle
       - *expert_cache
       - *expert

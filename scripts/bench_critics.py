@@ -5,7 +5,7 @@ replaced (one [CLS] state [SEP] candidate [SEP] row per candidate, kept here onl
 one freshly initialised critic (untrained head): training rows/s (forward + backward of one batch) and cold
 scoring candidates/s at `--per-state` candidates per state, one call per state and in bulk, fp32 and int8.
 
-Trained critics (with --cf/--cq/--dgap and --data): candidates/s for fp32 vs dynamic int8, batch 1 vs 32,
+Trained critics (with --cf/--cq/--dgap and --data): candidates/s for fp32 vs int8 (per-token), batch 1 vs 32,
 cold vs cached; and int8's held-out quality beside fp32's on the same rows.
 
     .venv/bin/python scripts/bench_critics.py --threads 1      # encoding comparison on synthesized rows
@@ -266,7 +266,8 @@ def bench_encoding(args, df, source: str) -> dict:
     import torch
 
     from pipeline.critics.encoding import collate_packs, encode
-    from pipeline.critics.scorer import load_critic, quantize_dynamic_int8
+    from pipeline.critics.quantization import quantize_int8
+    from pipeline.critics.scorer import load_critic
     from pipeline.critics.training import labels_for
     from pipeline.text import ACTION_SEP
 
@@ -331,7 +332,7 @@ def bench_encoding(args, df, source: str) -> dict:
     score = {}
     for quant in (False, True):
         name = "int8" if quant else "fp32"
-        old_model = quantize_dynamic_int8(model) if quant else model
+        old_model = quantize_int8(model) if quant else model
         old = _pair_scorer(old_model.eval(), tok, args.max_length, args.score_batch)
         new = load_critic(tmp / "critic", batch_size=args.score_batch, cache_size=0, quantize=quant).p_feasible
         entry = {}

@@ -1,5 +1,6 @@
 """Loading a trained critic for online planning: packed, batched scoring, a cache keyed by input text,
-optional dynamic int8 quantisation, and clear errors for missing, corrupt or mismatched checkpoints.
+optional int8 Linear layers (per-token, `pipeline.critics.quantization`), and clear errors for missing,
+corrupt or mismatched checkpoints.
 
     cf = load_critic("models/cf")     # -> FeasibilityScorer (p_feasible), a FeasibilityCritic
     cq = load_critic("models/cq")     # -> QualityScorer (score), a QualityCritic; also DGAP (models/dgap)
@@ -24,6 +25,7 @@ from pipeline.critics.encoding import (  # first: it sets OMP_WAIT_POLICY before
     encode,
 )
 from pipeline.critics.network import ARCHITECTURE, HEAD_FILE, META_FILE, CandidatePooledCritic
+from pipeline.critics.quantization import quantize_int8
 from pipeline.text import CRITIC_RENDERING_VERSION, RenderingMismatch, check_rendering
 
 WEIGHT_FILES = ("model.safetensors", "pytorch_model.bin")
@@ -163,7 +165,7 @@ class _Critic:
         self.pad_token_id = self.tokenizer.pad_token_id if self.tokenizer.pad_token_id is not None else 0
         model.eval()
         if quantize:
-            model = quantize_dynamic_int8(model)
+            model = quantize_int8(model)
         self.model = model
         self._cache: OrderedDict[str, float] = OrderedDict()
         self.hits = self.misses = 0
@@ -256,17 +258,6 @@ class QualityScorer(_Critic):
 
 
 SCORERS = {c.__name__: c for c in (FeasibilityScorer, QualityScorer)}  # a CriticSpec's `scorer`
-
-
-def quantize_dynamic_int8(model):
-    """Dynamic int8 for the Linear layers (weights int8, activations quantised per batch); CPU only."""
-    import warnings
-
-    import torch
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # torch.ao.quantization's deprecation notice
-        return torch.ao.quantization.quantize_dynamic(model, {torch.nn.Linear}, dtype=torch.qint8)
 
 
 def load_critic(

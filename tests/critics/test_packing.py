@@ -128,17 +128,18 @@ def test_packed_backward_reaches_every_candidate(minilm, texts):
         model.eval()
 
 
-def test_int8_packed_scores(minilm, texts):
-    from pipeline.critics.scorer import quantize_dynamic_int8
+def test_int8_scores_do_not_depend_on_the_batch(minilm, texts):
+    from pipeline.critics.quantization import quantize_int8
 
     tok, model = minilm
-    q = quantize_dynamic_int8(model)
+    q = quantize_int8(model)
     fp, _ = _scores(tok, model, texts)
     packed, _ = _scores(tok, q, texts)
     alone = np.array([_scores(tok, q, [t])[0][0] for t in texts])
     assert np.isfinite(packed).all()
-    # activations are quantised per forward pass, so int8 scores move a little with the batch
-    assert np.abs(packed - fp).max() < 0.5 and np.abs(packed - alone).max() < 0.5
+    # per-token scales: only fp32 attention sums differ with the batch (one scale per batch moved scores ~0.1)
+    np.testing.assert_allclose(packed, alone, atol=1e-4)
+    assert np.abs(packed - fp).max() < 0.1
 
 
 def test_dataset_packs_the_rows_of_a_state(minilm):
