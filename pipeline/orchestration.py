@@ -21,6 +21,11 @@ for _key, _value in {
     "TOKENIZERS_PARALLELISM": "false",
     # spinning OpenMP threads slow training many times over when threads outnumber cores (docs/speed.md)
     "OMP_WAIT_POLICY": "PASSIVE",
+    # the same vector code on every x86 host with AVX2 (torch's kernels, oneDNN, MKL's path), so the same
+    # data give the same weights: unpinned, an AVX-512 host trained another planner (docs/reproducibility.md)
+    "ATEN_CPU_CAPABILITY": "avx2",
+    "ONEDNN_MAX_CPU_ISA": "AVX2",
+    "MKL_CBWR": "AVX2",
     "HF_HUB_OFFLINE": "1",
     "HF_DATASETS_OFFLINE": "1",
     "TRANSFORMERS_OFFLINE": "1",
