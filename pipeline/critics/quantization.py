@@ -14,17 +14,20 @@ import copy
 
 import torch
 
-QMAX = 127  # symmetric int8: -127..127, so that negation is exact
+QMAX = 127  # activations: symmetric int8, -127..127, so that negation is exact
+# weights: 7 bits. Without VNNI (an AVX2 host, or the AVX2 kernels every stage pins) oneDNN adds pairs of
+# u8 x s8 products in int16, which saturates unless |weight| <= 64 (tests/critics/test_quantization.py)
+WEIGHT_QMAX = 63
 
 
-def _row_scales(x: torch.Tensor) -> torch.Tensor:
-    """max |x| / QMAX per row, 1 for an all-zero row (its int8 values are 0 whatever the scale)."""
+def _row_scales(x: torch.Tensor, qmax: int = QMAX) -> torch.Tensor:
+    """max |x| / qmax per row, 1 for an all-zero row (its int8 values are 0 whatever the scale)."""
     amax = x.abs().amax(dim=-1, keepdim=True)
-    return torch.where(amax > 0, amax / QMAX, torch.ones_like(amax))
+    return torch.where(amax > 0, amax / qmax, torch.ones_like(amax))
 
 
-def _quantize_rows(x: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
-    return torch.round(x / scales).clamp_(-QMAX, QMAX).to(torch.int8)
+def _quantize_rows(x: torch.Tensor, scales: torch.Tensor, qmax: int = QMAX) -> torch.Tensor:
+    return torch.round(x / scales).clamp_(-qmax, qmax).to(torch.int8)
 
 
 class Int8Linear(torch.nn.Module):
@@ -33,9 +36,9 @@ class Int8Linear(torch.nn.Module):
     def __init__(self, linear: torch.nn.Linear):
         super().__init__()
         weight = linear.weight.detach().float()
-        scales = _row_scales(weight)  # [out, 1]: one scale per output channel
+        scales = _row_scales(weight, WEIGHT_QMAX)  # [out, 1]: one scale per output channel
         self.in_features, self.out_features = linear.in_features, linear.out_features
-        self.register_buffer("weight_int8", _quantize_rows(weight, scales), persistent=False)
+        self.register_buffer("weight_int8", _quantize_rows(weight, scales, WEIGHT_QMAX), persistent=False)
         self.register_buffer("weight_scale", scales.reshape(-1), persistent=False)
         bias = linear.bias.detach().float() if linear.bias is not None else None
         self.register_buffer("bias", bias, persistent=False)
