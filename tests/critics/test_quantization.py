@@ -47,3 +47,27 @@ def test_quantize_int8_replaces_every_linear_in_a_copy():
     x = torch.randn(5, 8)
     with torch.no_grad():
         torch.testing.assert_close(q(x), model(x), atol=0.05, rtol=0.05)
+
+
+def test_exact_under_the_avx2_kernels_the_stages_pin():
+    """Without VNNI, oneDNN adds u8 x s8 product pairs in int16: full-range int8 weights saturated there."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "import pipeline.orchestration, torch\n"  # first, as in a stage: it pins the AVX2 code paths
+        "from pipeline.critics.quantization import Int8Linear\n"
+        "layer = torch.nn.Linear(384, 8)\n"
+        "torch.nn.init.constant_(layer.weight, 0.5)\n"  # every weight at its channel's maximum
+        "x = torch.ones(4, 384)\n"
+        "with torch.no_grad():\n"
+        "    ref = layer(x)\n"
+        "print(float((Int8Linear(layer)(x) - ref).abs().max() / ref.abs().max()))\n"
+    )
+    pins = ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA", "MKL_CBWR")
+    env = {k: v for k, v in os.environ.items() if k not in pins}
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True, check=True)
+    assert float(out.stdout.strip()) < 1e-3
