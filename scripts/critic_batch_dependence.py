@@ -25,10 +25,11 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import pipeline.orchestration  # noqa: E402,F401  (first: the stages' environment, AVX2 code paths included)
+import torch  # noqa: E402
 from pipeline.config import load_params  # noqa: E402
 from pipeline.critics.base import CRITICS  # noqa: E402
 from pipeline.critics.evaluation import state_groups  # noqa: E402
