@@ -34,6 +34,7 @@ from pipeline.config import load_params  # noqa: E402
 from pipeline.critics.base import CRITICS  # noqa: E402
 from pipeline.critics.evaluation import state_groups  # noqa: E402
 from pipeline.critics.scorer import load_critic  # noqa: E402
+from pipeline.critics.training import critic_rows  # noqa: E402
 
 SCORERS = ("int8_per_token", "int8_per_batch", "fp32")
 
@@ -47,9 +48,6 @@ def load_scorer(path, mode: str, batch_size: int):
             warnings.simplefilter("ignore")  # torch.ao.quantization's deprecation notice
             critic.model = torch.ao.quantization.quantize_dynamic(critic.model, {torch.nn.Linear}, dtype=torch.qint8)
     return critic
-
-
-from pipeline.critics.training import critic_rows  # noqa: E402
 
 
 def scores(critic, texts: list[str]) -> np.ndarray:
