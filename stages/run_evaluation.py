@@ -8,7 +8,7 @@ from pipeline.orchestration import run_stage  # first: it sets Prefect's environ
 
 from pipeline import paths  # noqa: E402
 from pipeline.critics.base import critic_dirs  # noqa: E402
-from pipeline.evaluation.flow import evaluate_flow  # noqa: E402
+from pipeline.evaluation.flow import MoreJobs, evaluate_flow  # noqa: E402
 from pipeline.methods import ABLATIONS  # noqa: E402
 from pipeline.tasks.generator import TEST_SPLITS  # noqa: E402
 
@@ -16,6 +16,8 @@ from pipeline.tasks.generator import TEST_SPLITS  # noqa: E402
 def body(p):
     methods = list(p.evaluation.methods)
     records = {m: paths.ABLATION_RECORDS if m in ABLATIONS else paths.MAIN_RECORDS for m in methods}
+    # the planner alone on validation too (issue: every split), queued on the same pool after the test splits
+    more = [MoreJobs(["lid"], ["validation"], paths.EPISODES, critic_dirs(tune=True), paths.MAIN_RECORDS)]
     out = evaluate_flow(
         p,
         methods,
@@ -26,18 +28,8 @@ def body(p):
         paths.TUNING,
         records,
         program_writer_dir=paths.PROGRAM_WRITER,
+        more=more if "lid" in methods else None,
     )
-    if "lid" in methods:  # the planner alone on validation too (issue: every split)
-        evaluate_flow(
-            p,
-            ["lid"],
-            ["validation"],
-            paths.EPISODES,
-            paths.PLANNER,
-            critic_dirs(tune=True),  # lid reads none
-            paths.TUNING,
-            paths.MAIN_RECORDS,
-        )
     return {"jobs": len(out)}
 
 

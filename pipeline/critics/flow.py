@@ -10,6 +10,8 @@ from pipeline.config import CriticScoringParams, CriticTrainParams, SynthesisPar
 from pipeline.io import atomic_path, write_json, write_parquet
 from pipeline.tasks.generator import SPLITS
 
+FP32_SPLIT = "validation"  # where int8 is checked against fp32
+
 
 @flow(name="synthesize-critic-data", log_prints=False, persist_result=False)
 def synthesize_flow(
@@ -95,7 +97,8 @@ def evaluate_critics_flow(
 ) -> dict:
     """Every critic of `model_dirs` ({name: directory}) on every held-out split found in `data_dirs` (validation
     beside train, the test splits apart), scored by the scorer the agents use online (`scoring`: int8 when
-    `quantize` is on); with int8, the fp32 metrics beside them under "fp32"."""
+    `quantize` is on); with int8, the fp32 metrics of the validation split beside them under "fp32" (int8 was
+    chosen there; the test splits are scored as online only)."""
     from pipeline.critics import scorer
     from pipeline.critics.evaluation import evaluate_critics
     from pipeline.critics.training import load_critic_data
@@ -103,14 +106,15 @@ def evaluate_critics_flow(
     files = {s: Path(d) / f"{s}.parquet" for d in data_dirs for s in SPLITS if (Path(d) / f"{s}.parquet").exists()}
     data = {s: load_critic_data(files[s]) for s in SPLITS if s != "train" and s in files}
 
-    def evaluate(load):
-        return evaluate_critics(model_dirs, data, load=load)
+    def evaluate(load, splits):
+        return evaluate_critics(model_dirs, {s: data[s] for s in splits}, load=load)
 
-    metrics = evaluate(lambda p: scorer.load_critic_from_params(p, scoring))  # as runner.components loads them
+    # as runner.components loads them
+    metrics = evaluate(lambda p: scorer.load_critic_from_params(p, scoring), list(data))
     metrics["scorer"] = {"as_online": True, **scoring.model_dump()}
-    if scoring.quantize:
+    if scoring.quantize and FP32_SPLIT in data:
         fp32_scoring = scoring.model_copy(update={"quantize": False})  # the rest as params say, no library default
-        fp32 = evaluate(lambda p: scorer.load_critic_from_params(p, fp32_scoring))
+        fp32 = evaluate(lambda p: scorer.load_critic_from_params(p, fp32_scoring), [FP32_SPLIT])
         metrics["fp32"] = {"splits": fp32["splits"], "targets": fp32["targets"]}
     write_json(metrics, report_path)
     return metrics

@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import json
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import pandas as pd
 from prefect import flow
 
 from pipeline.config import Params
-from pipeline.evaluation.runner import EvalSpec, components, make_task_runner, run_jobs
+from pipeline.evaluation.runner import EvalSpec, JobGroup, components, make_task_runner, run_groups
 from pipeline.evaluation.thresholds import critic_grids, validation_candidates
 from pipeline.io import read_parquet, write_json
 from pipeline.records import read_records, summarize
@@ -96,7 +96,8 @@ def tune_flow(
     score's percentiles, at the tuned beta that its Eq. 3 shares with DDCG (pipeline.evaluation.thresholds).
     The episode end is the same for all (EPISODE_END).
     Every setting's episodes run on one pool of workers, so the planner's and critics' caches of a state that two
-    settings reach serve both."""
+    settings reach serve both; the settings of one search (tau's grid, then beta's, then C_F's with DGAP's) are
+    one job list, so no setting waits for another's last episodes."""
     ev = params.evaluation
     runner = make_task_runner(ev.task_runner, ev.workers, ev.dask_address)
     search = tune_search if runner is None else tune_search.with_options(task_runner=runner)
@@ -126,55 +127,56 @@ def tune_search(
     _, critics = components(make_spec(params, planner_dir, critic_dirs, 0.0, 1.0))
     grids = critic_grids(critics, validation_candidates(critic_data_dir), ev.threshold_percentiles)
 
-    def score_at(tau: float, beta: float, method: str = "ddcg", threshold: float | None = None) -> tuple[float, float]:
-        """(SR, goal progress) on validation: with a weak planner SR ties at 0 across the grid, and
-        the share of goal conditions reached still tells the thresholds apart."""
-        threshold = ev.feasibility_threshold if threshold is None else threshold
-        spec = make_spec(
-            params, planner_dir, critic_dirs, tau, beta, dgap_threshold=tau, feasibility_threshold=threshold
+    def score_all(settings: list[tuple]) -> list[tuple[float, float]]:
+        """(SR, goal progress) on validation of each (tau, beta, method, C_F threshold) setting, all run as one job
+        list on the pool (a setting waits for no other). Goal progress: with a weak planner SR ties at 0 across the
+        grid, and the share of goal conditions reached still tells the thresholds apart."""
+        groups = []
+        for tau, beta, method, threshold in settings:
+            spec = make_spec(
+                params, planner_dir, critic_dirs, tau, beta, dgap_threshold=tau, feasibility_threshold=threshold
+            )
+            name = f"tau{tau:g}_beta{beta:g}" + ("" if threshold == ev.feasibility_threshold else f"_cf{threshold:g}")
+            groups.append(JobGroup(spec, [(method, "validation")], rows, Path(records_dir) / name))
+        found = run_groups(
+            groups, task_runner=ev.task_runner, workers=ev.workers, dask_address=ev.dask_address, in_flow=in_flow
         )
-        name = f"tau{tau:g}_beta{beta:g}" + ("" if threshold == ev.feasibility_threshold else f"_cf{threshold:g}")
-        paths = run_jobs(
-            [(method, "validation")],
-            rows,
-            spec,
-            Path(records_dir) / name,
-            task_runner=ev.task_runner,
-            workers=ev.workers,
-            dask_address=ev.dask_address,
-            in_flow=in_flow,
-        )
-        s = summarize(read_records(paths[(method, "validation")]))
-        curve.append(
-            {
-                "method": method,
-                "tau": tau,
-                "beta": beta,
-                "feasibility_threshold": threshold,
-                "sr": s["sr"],
-                "goal_progress": s["goal_progress"],
-                "exec_step": s["exec_step"],
-                "mean_steps": s["mean_steps"],
-            }
-        )
-        return s["sr"], s["goal_progress"] or 0.0
+        out = []
+        for (tau, beta, method, threshold), paths in zip(settings, found):
+            s = summarize(read_records(paths[(method, "validation")]))
+            curve.append(
+                {
+                    "method": method,
+                    "tau": tau,
+                    "beta": beta,
+                    "feasibility_threshold": threshold,
+                    "sr": s["sr"],
+                    "goal_progress": s["goal_progress"],
+                    "exec_step": s["exec_step"],
+                    "mean_steps": s["mean_steps"],
+                }
+            )
+            out.append((s["sr"], s["goal_progress"] or 0.0))
+        return out
 
+    cf0 = ev.feasibility_threshold
     beta0 = ev.beta_grid[len(ev.beta_grid) // 2]
-    tau_score = {t: score_at(t, beta0) for t in grids["tau"]["grid"]}
+    taus = grids["tau"]["grid"]
+    tau_score = dict(zip(taus, score_all([(t, beta0, "ddcg", cf0) for t in taus])))
     best_tau = best_setting(tau_score, "low")
-    beta_score = {beta0: tau_score[best_tau]}
-    for b in ev.beta_grid:
-        if b != beta0:
-            beta_score[b] = score_at(best_tau, b)
+    betas = [b for b in ev.beta_grid if b != beta0]
+    found = score_all([(best_tau, b, "ddcg", cf0) for b in betas])
+    beta_score = {beta0: tau_score[best_tau], **dict(zip(betas, found))}
     best_beta = best_setting(beta_score, "high")
-    cf_score = {ev.feasibility_threshold: beta_score[best_beta]}
-    for th in ev.feasibility_threshold_grid:
-        if th != ev.feasibility_threshold:
-            cf_score[th] = score_at(best_tau, best_beta, threshold=th)
+    # C_F's threshold and DGAP's single-score threshold (its own search, so the baseline is tuned as fairly as
+    # DDCG) both need only tau and beta: one job list
+    cfs = [th for th in ev.feasibility_threshold_grid if th != cf0]
+    dgaps = grids["dgap_threshold"]["grid"]
+    found = score_all([(best_tau, best_beta, "ddcg", th) for th in cfs] + [(t, best_beta, "dgap", cf0) for t in dgaps])
+    cf_score = {cf0: beta_score[best_beta], **dict(zip(cfs, found[: len(cfs)]))}
     best_cf = best_setting(cf_score, "low")
     ddcg_best = cf_score[best_cf]
-    # DGAP's single-score threshold gets its own search, so the baseline is tuned as fairly as DDCG
-    dgap_score = {t: score_at(t, best_beta, "dgap") for t in grids["dgap_threshold"]["grid"]}
+    dgap_score = dict(zip(dgaps, found[len(cfs) :]))
     best_dgap = best_setting(dgap_score, "low")
     result = {
         "tau": best_tau,
@@ -191,6 +193,18 @@ def tune_search(
     return result
 
 
+@dataclass(frozen=True)
+class MoreJobs:
+    """Jobs for the evaluate flow's pool after its main ones: `methods` on `splits` of `episodes_dir`, reading
+    `critic_dirs`, records under `records_dir`."""
+
+    methods: list[str]
+    splits: list[str]
+    episodes_dir: str
+    critic_dirs: dict[str, str]
+    records_dir: str
+
+
 @flow(name="evaluate-methods", log_prints=False, persist_result=False)
 def evaluate_flow(
     params: Params,
@@ -202,16 +216,21 @@ def evaluate_flow(
     tuning_path: str,
     records_dir: str | dict[str, str],
     program_writer_dir: str | None = None,
+    more: list[MoreJobs] | None = None,
 ) -> dict:
     """`records_dir`: one folder, or a folder per method (main methods and ablations run in one pool, so a chunk
     of episodes runs every method in one process and its planner and critic caches serve them all).
-    `program_writer_dir`: the local backend's program writer, which ProgPrompt and Tree-Planner need there."""
+    `program_writer_dir`: the local backend's program writer, which ProgPrompt and Tree-Planner need there.
+    `more`: further jobs on the same pool, queued after the main ones (one pool start, and a short tail)."""
     tuning = json.loads(Path(tuning_path).read_text())
     ev = params.evaluation
-    rows = {s: episode_rows(episodes_dir, s, ev.episodes_per_split) for s in splits}
-    spec = replace(spec_from_tuning(params, planner_dir, critic_dirs, tuning), program_writer_dir=program_writer_dir)
-    jobs = [(m, s) for m in methods for s in splits]
-    paths = run_jobs(
-        jobs, rows, spec, records_dir, task_runner=ev.task_runner, workers=ev.workers, dask_address=ev.dask_address
-    )
-    return {f"{m}/{s}": str(p) for (m, s), p in paths.items()}
+
+    def group(methods, splits, episodes_dir, critic_dirs, records_dir, writer=None) -> JobGroup:
+        rows = {s: episode_rows(episodes_dir, s, ev.episodes_per_split) for s in splits}
+        spec = replace(spec_from_tuning(params, planner_dir, critic_dirs, tuning), program_writer_dir=writer)
+        return JobGroup(spec, [(m, s) for m in methods for s in splits], rows, records_dir)
+
+    groups = [group(methods, splits, episodes_dir, critic_dirs, records_dir, program_writer_dir)]
+    groups += [group(j.methods, j.splits, j.episodes_dir, j.critic_dirs, j.records_dir) for j in more or []]
+    found = run_groups(groups, task_runner=ev.task_runner, workers=ev.workers, dask_address=ev.dask_address)
+    return {f"{m}/{s}": str(p) for paths in found for (m, s), p in paths.items()}

@@ -206,9 +206,9 @@ def _finalise(path: Path, rows: list[dict], key: str) -> int:
 # Module level, closing over nothing: worker processes unpickle the task with the flow's context,
 # and a closure holding a tqdm bar does not survive that.
 @flow(name="evaluate-episodes", log_prints=False, persist_result=False)
-def fan_out(spec: EvalSpec, pending_file: str, paths: dict[str, str], key: str) -> None:
+def fan_out(specs: list[EvalSpec], pending_file: str, paths: list[dict[str, str]], keys: list[str]) -> None:
     # the episodes travel in a file: flow parameters go to the Prefect API, which refuses large ones (HTTP 422)
-    submit_pending(spec, json.loads(Path(pending_file).read_text()), paths, key)
+    submit_pending(specs, json.loads(Path(pending_file).read_text()), paths, keys)
 
 
 @contextmanager
@@ -229,21 +229,22 @@ def api_shared_with_workers() -> Iterator[None]:
         os.environ.pop("PREFECT_API_URL", None)
 
 
-def submit_pending(spec: EvalSpec, pending: list, paths: dict[str, str], key: str) -> None:
-    """The work units as tasks of the current flow's task runner; records are appended as units complete."""
+def submit_pending(specs: list[EvalSpec], pending: list, paths: list[dict[str, str]], keys: list[str]) -> None:
+    """The work units (group, methods, split, rows) as tasks of the current flow's task runner, in order;
+    records are appended as units complete. `specs`, `paths` and `keys` are per group."""
     bar = tqdm(total=_runs(pending), desc="episodes", mininterval=5)
     with api_shared_with_workers():  # workers are spawned as the units are submitted
-        futures = {run_methods_task.submit(spec, ms, rows, key): s for ms, s, rows in pending}
+        futures = {run_methods_task.submit(specs[g], ms, rows, keys[g]): (g, s) for g, ms, s, rows in pending}
     for fut in as_completed(list(futures)):
-        s = futures[fut]
+        g, s = futures[fut]
         for m, recs in fut.result():
-            append_records(Path(paths[f"{m}/{s}"]), recs)
+            append_records(Path(paths[g][f"{m}/{s}"]), recs)
             bar.update(len(recs))
     bar.close()
 
 
 def _runs(pending: list) -> int:
-    return sum(len(methods) * len(rows) for methods, _, rows in pending)
+    return sum(len(methods) * len(rows) for _, methods, _, rows in pending)
 
 
 def _chunks(todo: dict[str, dict[str, list[str]]], episodes: dict[str, list[dict]], chunk_size: int) -> list:
@@ -279,61 +280,92 @@ def make_task_runner(kind: str, workers: int | None, dask_address: str | None = 
     return None  # sequential
 
 
-def run_jobs(
-    jobs: list[tuple[str, str]],
-    episodes: dict[str, list[dict]],
-    spec: EvalSpec,
-    records_dir: str | Path | dict[str, str | Path],
+@dataclass(frozen=True)
+class JobGroup:
+    """(method, split) jobs that share a spec, their episodes by split and where their records go: `records_dir`,
+    or `records_dir[method]` (methods with records in different places still share work units)."""
+
+    spec: EvalSpec
+    jobs: list[tuple[str, str]]
+    episodes: dict[str, list[dict]]
+    records_dir: str | Path | dict[str, str | Path]
+
+    def dir_of(self, method: str) -> Path:
+        return Path(self.records_dir[method] if isinstance(self.records_dir, dict) else self.records_dir)
+
+
+def _prepare(group: JobGroup, chunk_size: int) -> tuple[str, dict[tuple[str, str], Path], list]:
+    """The group's run key, records file per job (records of another run dropped) and work units still to run."""
+    key = run_key(group.spec)
+    paths: dict[tuple[str, str], Path] = {}
+    todo: dict[str, dict[str, list[str]]] = {}  # split -> episode id -> methods still to run it
+    for method, split in group.jobs:
+        path = records_path(group.dir_of(method), method, split)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        paths[(method, split)] = path
+        dropped = _finalise(path, group.episodes[split], key)
+        if dropped:
+            print(
+                f"{path}: {dropped} records of another run (models, params or episodes changed) dropped; redoing them"
+            )
+        done = {r["episode_id"] for r in read_records(path)}
+        for r in group.episodes[split]:
+            if r["episode_id"] not in done:
+                todo.setdefault(split, {}).setdefault(r["episode_id"], []).append(method)
+    return key, paths, _chunks(todo, group.episodes, chunk_size)
+
+
+def run_groups(
+    groups: list[JobGroup],
     chunk_size: int = 4,
     *,
     task_runner: str,
     workers: int | None = None,
     dask_address: str | None = None,
     in_flow: bool = False,
-) -> dict[tuple[str, str], Path]:
-    """Evaluate each (method, split) job; returns the records file of each, under `records_dir` (or under
-    `records_dir[method]`: methods with records in different places still share work units). `task_runner`,
-    `workers` and `dask_address` are params.yaml's `evaluation` ones (`workers` unused by "sequential").
-    `in_flow`: the work units go to the task runner of the flow this is called in, whose workers (and their
-    planner and critic caches) outlive the call, instead of to a pool of their own."""
-    dir_of = (lambda m: Path(records_dir[m])) if isinstance(records_dir, dict) else (lambda m: Path(records_dir))
-    key = run_key(spec)
-    paths: dict[tuple[str, str], Path] = {}
-    todo: dict[str, dict[str, list[str]]] = {}  # split -> episode id -> methods still to run it
-    for method, split in jobs:
-        path = records_path(dir_of(method), method, split)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        paths[(method, split)] = path
-        dropped = _finalise(path, episodes[split], key)
-        if dropped:
-            print(
-                f"{path}: {dropped} records of another run (models, params or episodes changed) dropped; redoing them"
-            )
-        done = {r["episode_id"] for r in read_records(path)}
-        for r in episodes[split]:
-            if r["episode_id"] not in done:
-                todo.setdefault(split, {}).setdefault(r["episode_id"], []).append(method)
-    pending = _chunks(todo, episodes, chunk_size)
+) -> list[dict[tuple[str, str], Path]]:
+    """Every group's jobs as one list of work units on one pool (a group's units in order, the groups in the
+    order given, so short groups last keep the pool's tail short); returns each group's records file per job.
+    `task_runner`, `workers` and `dask_address` are params.yaml's `evaluation` ones (`workers` unused by
+    "sequential"). `in_flow`: the work units go to the task runner of the flow this is called in, whose workers
+    (and their planner and critic caches) outlive the call, instead of to a pool of their own."""
+    prepared = [_prepare(g, chunk_size) for g in groups]
+    specs = [g.spec for g in groups]
+    keys = [k for k, _, _ in prepared]
+    files = [{f"{m}/{s}": str(p) for (m, s), p in paths.items()} for _, paths, _ in prepared]
+    pending = [(i, *unit) for i, (_, _, units) in enumerate(prepared) for unit in units]
     runner = None if in_flow else make_task_runner(task_runner, workers, dask_address)
     if in_flow:
         if pending:
-            submit_pending(spec, pending, {f"{m}/{s}": str(p) for (m, s), p in paths.items()}, key)
+            submit_pending(specs, pending, files, keys)
     elif runner is None:
         bar = tqdm(total=_runs(pending), desc="episodes", mininterval=5)
-        for methods, split, rows in pending:
-            for method, recs in run_methods(spec, methods, rows, key):
-                append_records(paths[(method, split)], recs)
+        for g, methods, split, rows in pending:
+            for method, recs in run_methods(specs[g], methods, rows, keys[g]):
+                append_records(Path(files[g][f"{method}/{split}"]), recs)
                 bar.update(len(recs))
         bar.close()
     elif pending:
-        pending_file = dir_of(jobs[0][0]) / ".pending.json"
+        first = groups[pending[0][0]]
+        pending_file = first.dir_of(first.jobs[0][0]) / ".pending.json"
         pending_file.write_text(json.dumps(pending))
         try:
-            fan_out.with_options(task_runner=runner)(
-                spec, str(pending_file), {f"{m}/{s}": str(p) for (m, s), p in paths.items()}, key
-            )
+            fan_out.with_options(task_runner=runner)(specs, str(pending_file), files, keys)
         finally:
             pending_file.unlink(missing_ok=True)
-    for (method, split), path in paths.items():
-        _finalise(path, episodes[split], key)
-    return paths
+    for group, (key, paths, _) in zip(groups, prepared):
+        for (method, split), path in paths.items():
+            _finalise(path, group.episodes[split], key)
+    return [paths for _, paths, _ in prepared]
+
+
+def run_jobs(
+    jobs: list[tuple[str, str]],
+    episodes: dict[str, list[dict]],
+    spec: EvalSpec,
+    records_dir: str | Path | dict[str, str | Path],
+    chunk_size: int = 4,
+    **runner_args,
+) -> dict[tuple[str, str], Path]:
+    """Evaluate each (method, split) job of one spec (`run_groups` with one group); returns the records file of each."""
+    return run_groups([JobGroup(spec, jobs, episodes, records_dir)], chunk_size, **runner_args)[0]

@@ -122,7 +122,7 @@ def test_each_split_is_scored_alone(tmp_path_factory):
 
 def test_the_metrics_score_with_the_scorer_the_agents_load_and_fp32_beside_it(tmp_path_factory, monkeypatch):
     """evaluate_critics_flow loads each critic with `load_critic_from_params` and the evaluation's scoring params,
-    as `runner.components` does for the agents; with int8 the fp32 metrics are reported beside them."""
+    as `runner.components` does for the agents; with int8 the fp32 metrics of validation are reported beside them."""
     from pipeline.critics import scorer
     from pipeline.critics.evaluation import evaluate_regressor
     from pipeline.critics.flow import evaluate_critics_flow
@@ -133,6 +133,7 @@ def test_the_metrics_score_with_the_scorer_the_agents_load_and_fp32_beside_it(tm
     t = trained_critics(tmp_path_factory)
     data = tmp_path_factory.mktemp("critic_data")
     t["val"].to_parquet(data / "validation.parquet")
+    t["val"].to_parquet(data / "novel_scenes.parquet")
     scoring = section("critics.scoring", quantize=True, cache_size=0)
     calls = []
     real = scorer.load_critic_from_params
@@ -149,3 +150,5 @@ def test_the_metrics_score_with_the_scorer_the_agents_load_and_fp32_beside_it(tm
     assert report["splits"]["validation"]["cq"]["mse"] == pytest.approx(online["mse"], abs=1e-6)
     assert report["fp32"]["splits"]["validation"]["cq"]["mse"] == pytest.approx(fp32["mse"], abs=1e-6)
     assert report["scorer"]["quantize"] is True
+    # every split as online; fp32 on validation only, where int8 was chosen
+    assert set(report["splits"]) == {"validation", "novel_scenes"} and set(report["fp32"]["splits"]) == {"validation"}

@@ -136,7 +136,9 @@ def test_tune_flow_searches_each_grid_in_turn(tmp_path, apartment1, monkeypatch,
         0.0,
     )
     assert json.loads((tmp_path / "tuning.json").read_text())["validation_sr"] == 100.0
-    assert len(pools) == (0 if task_runner == "threads" else len(curve))  # run_jobs made no pool of its own
+    # with a pool, the searches ran on the tune flow's own; sequential: one job list per search (tau's, beta's,
+    # C_F's with DGAP's), not one per setting
+    assert len(pools) == (0 if task_runner == "threads" else 3) and len(curve) == 3 + 1 + 1 + 3
 
 
 def test_an_episode_subset_is_spread_over_the_splits_blocks():
@@ -152,14 +154,15 @@ def test_an_episode_subset_is_spread_over_the_splits_blocks():
 
 def test_evaluate_gives_the_open_loop_methods_the_program_writer_under_local(tmp_path, apartment1, monkeypatch):
     """Under the `local` backend ProgPrompt and Tree-Planner run on the program writer the flow names; under
-    `openai` the planner writes their programs (a scripted planner in place of the chat model)."""
+    `openai` the planner writes their programs (a scripted planner in place of the chat model). `more` jobs run
+    too, into their own records."""
     import json
 
     import pandas as pd
     from tests.prefect_harness import prefect_harness
 
     from pipeline.evaluation import runner
-    from pipeline.evaluation.flow import evaluate_flow
+    from pipeline.evaluation.flow import MoreJobs, evaluate_flow
     from tests.agents.agent_fakes import ScriptedPlanner, make_episode
     from tests.agents.test_open_loop import PROGRAM, ScriptedWriter
     from tests.evaluation.test_runner import ConstantCritic
@@ -178,6 +181,7 @@ def test_evaluate_gives_the_open_loop_methods_the_program_writer_under_local(tmp
     episodes = tmp_path / "episodes"
     episodes.mkdir()
     pd.DataFrame([make_episode(apartment1, episode_id="t-0").to_row()]).to_parquet(episodes / "in_distribution.parquet")
+    pd.DataFrame([make_episode(apartment1, episode_id="v-0").to_row()]).to_parquet(episodes / "validation.parquet")
     (tmp_path / "tuning.json").write_text(json.dumps({"tau": 5.0, "beta": 1.0, "dgap_threshold": 3.0}))
     methods = ["lid", "progprompt", "tree_planner"]
     for backend in ("local", "openai"):
@@ -196,7 +200,9 @@ def test_evaluate_gives_the_open_loop_methods_the_program_writer_under_local(tmp
                 str(tmp_path / "tuning.json"),
                 str(tmp_path / backend),
                 program_writer_dir="models/writer",
+                more=[MoreJobs(["lid"], ["validation"], str(episodes), {}, str(tmp_path / backend / "more"))],
             )
+        assert out.pop("lid/validation") == str(tmp_path / backend / "more" / "lid" / "validation.jsonl")
         assert sorted(k.split("/")[0] for k in out) == sorted(methods)
         solved = {
             m: json.loads(Path(out[f"{m}/in_distribution"]).read_text().splitlines()[0])["success"] for m in methods

@@ -91,6 +91,32 @@ def test_methods_with_records_apart_share_work_units(tmp_path, episodes, fake_co
     assert not (tmp_path / "main" / "lid_checked").exists() and not (tmp_path / "ablations" / "lid").exists()
 
 
+@pytest.mark.parametrize("task_runner", ["sequential", "threads"])
+def test_groups_of_jobs_with_their_own_specs_run_as_one_list_in_order(
+    tmp_path, episodes, fake_components, monkeypatch, task_runner
+):
+    """`run_groups`: each group's units under its own spec and run key, into its own records, the first group's
+    units submitted before the second's (tune's settings, evaluate's validation run after the test splits)."""
+    from tests.prefect_harness import prefect_harness
+
+    calls, real = [], runner.run_methods
+    monkeypatch.setattr(
+        runner, "run_methods", lambda spec, ms, rows, key: calls.append(spec.tau) or real(spec, ms, rows, key)
+    )
+    other = EvalSpec({}, "unused", 2, {}, EVALUATION, tau=3.0, beta=1.0)
+    groups = [
+        runner.JobGroup(SPEC, [("ddcg", "test")], episodes, tmp_path / "a"),
+        runner.JobGroup(other, [("ddcg", "test")], episodes, tmp_path / "b"),
+    ]
+    with prefect_harness():
+        found = runner.run_groups(groups, chunk_size=3, task_runner=task_runner, workers=1)
+    assert calls == [SPEC.tau, other.tau]  # one unit each, the first group's first
+    assert [p[("ddcg", "test")] for p in found] == [tmp_path / g / "ddcg" / "test.jsonl" for g in "ab"]
+    for spec, paths in zip((SPEC, other), found):
+        recs = read_records(paths[("ddcg", "test")])
+        assert len(recs) == 3 and {r["run_key"] for r in recs} == {runner.run_key(spec)}
+
+
 def test_episode_seed_is_stable_and_distinct():
     assert episode_seed(0, "ddcg", "ep-1") == episode_seed(0, "ddcg", "ep-1")
     assert episode_seed(0, "ddcg", "ep-1") != episode_seed(0, "lid", "ep-1")
