@@ -8,7 +8,12 @@ Three rows of Table 3 split the oracle's gain per critic: `ddcg_oracle` (both or
 from __future__ import annotations
 
 from pipeline.agents.ddcg import DDCGAgent
-from pipeline.critics.oracle import OracleCritics
+from pipeline.critics.oracle import OracleCritics, progress_from_extra_steps
+
+# The oracle C_Q's own threshold: a candidate passes when it reaches the goal in no more steps than the expert's
+# action (label 9, or 10 for the expert's own). The tuned tau is a percentile of the learned C_Q's scores, another
+# scale: below 6, it let the oracle pass detours (docs/deviations.md, "Oracle critics").
+ORACLE_TAU = progress_from_extra_steps(0.0)
 
 # method -> (C_F is the oracle, C_Q is the oracle)
 ORACLE_METHODS = {"ddcg_oracle": (True, True), "ddcg_oracle_cf": (True, False), "ddcg_oracle_cq": (False, True)}
@@ -17,7 +22,8 @@ ORACLE_METHODS = {"ddcg_oracle": (True, True), "ddcg_oracle_cf": (True, False), 
 class OracleDDCGAgent(DDCGAgent):
     """`DDCGAgent` with the oracle in place of C_F, of C_Q or of both (`method`, one of ORACLE_METHODS); the
     learned critic of the other role is `cf` or `cq`. The oracle is given the episode at `reset` and each
-    turn's snapshot state before the turn is judged."""
+    turn's snapshot state before the turn is judged. An oracle C_Q judges at ORACLE_TAU, not at the `tau` given
+    (the learned C_Q's), which a learned C_Q keeps."""
 
     def __init__(
         self, planner, method: str = "ddcg_oracle", cf=None, cq=None, oracle: OracleCritics | None = None, **kw
@@ -33,6 +39,8 @@ class OracleDDCGAgent(DDCGAgent):
                     f"{'no' if is_oracle else 'a'} learned {role} must be given"
                 )
         oracle = oracle or OracleCritics()
+        if oracle_cq:
+            kw["tau"] = ORACLE_TAU
         super().__init__(
             planner, oracle if oracle_cf else cf, oracle if oracle_cq else cq, use_cf=True, use_cq=True, **kw
         )

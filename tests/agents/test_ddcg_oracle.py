@@ -111,3 +111,23 @@ def test_a_decomposition_row_needs_its_learned_critic(method, missing):
         make_agent(
             method, DistractedPlanner(kitchen_episode(1, "x")), critics, ev_params(), tau=7.0, beta=1.0, n_candidates=4
         )
+
+
+def test_an_oracle_cq_judges_at_its_own_threshold_and_a_learned_one_at_the_tuned_tau():
+    """The progress label's scale is not the learned C_Q's: an oracle C_Q passes a candidate as short as the
+    expert's (label 9) and rejects a detour (6), whatever tau tune chose for the learned C_Q."""
+    from pipeline.agents.oracle import ORACLE_TAU
+    from pipeline.critics.oracle import progress_from_extra_steps
+
+    assert progress_from_extra_steps(1.0) < ORACLE_TAU <= progress_from_extra_steps(0.0)
+    episode = kitchen_episode(1, "oracle-tau")
+    critics = {"feasibility": object(), "quality": object()}
+    built = {
+        m: make_agent(m, DistractedPlanner(episode), critics, ev_params(), tau=5.4, beta=1.0, n_candidates=4)
+        for m in ("ddcg_oracle", "ddcg_oracle_cq", "ddcg_oracle_cf")
+    }
+    assert {m: a.tau for m, a in built.items()} == {
+        "ddcg_oracle": ORACLE_TAU,
+        "ddcg_oracle_cq": ORACLE_TAU,
+        "ddcg_oracle_cf": 5.4,
+    }
