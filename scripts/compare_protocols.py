@@ -121,6 +121,17 @@ def compare(args) -> None:
                     "ranked_states": agreement[name].get("ranked_states"),
                     "cq_expert_top1_pct": _round(agreement[name].get("cq_expert_top1_pct")),
                     "planner_expert_top1_pct": _round(agreement[name].get("planner_expert_top1_pct")),
+                    **{
+                        k: _round(agreement[name].get(k))
+                        for k in (
+                            "expert_sole_shortest_pct",
+                            "cq_shortest_top1_pct",
+                            "planner_shortest_top1_pct",
+                            "room_walk_ranked",
+                            "cq_shortest_top1_room_walk_pct",
+                            "cq_shortest_top1_other_pct",
+                        )
+                    },
                     "vs_ref": None if t is None else {"b": t.ref_only, "c": t.other_only, "pairs": t.pairs, "p": t.p},
                 }
             )
@@ -135,8 +146,8 @@ def compare(args) -> None:
         "",
         "| method | protocol | SR (k/n) [95% CI] | mean steps | ends at step limit % | ends at planner stop % "
         "| candidates / step | expert among considered % | expert first by C_Q / by the planner, % of ranked states "
-        "| b:c, p |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| as short as the expert's first by C_Q / by the planner, % (C_Q at room walks / elsewhere) | b:c, p |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in table:
         vs = r["vs_ref"]
@@ -146,6 +157,7 @@ def compare(args) -> None:
             f"{r['planner_stop_pct']} | {r['candidates_per_step'] if r['candidates_per_step'] is not None else '-'} "
             f"| {r['expert_in_considered_pct'] if r['expert_in_considered_pct'] is not None else '-'} | "
             + _ranked(r)
+            + _shortest(r)
             + ("-" if vs is None else f"{vs['b']}:{vs['c']}, p {_p(vs['p'])}")
             + " |"
         )
@@ -157,6 +169,15 @@ def _ranked(r: dict) -> str:
     if not r.get("ranked_states"):
         return "- | "
     return f"{r['cq_expert_top1_pct']} / {r['planner_expert_top1_pct']} of {r['ranked_states']} | "
+
+
+def _shortest(r: dict) -> str:
+    if not r.get("ranked_states"):
+        return "- | "
+    return (
+        f"{r['cq_shortest_top1_pct']} / {r['planner_shortest_top1_pct']} "
+        f"({r['cq_shortest_top1_room_walk_pct']} of {r['room_walk_ranked']} / {r['cq_shortest_top1_other_pct']}) | "
+    )
 
 
 def versus(args) -> None:

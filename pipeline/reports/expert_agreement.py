@@ -13,7 +13,9 @@ from collections.abc import Iterator
 
 from tqdm import tqdm
 
+from pipeline.critics.oracle import steps_to_goal
 from pipeline.env.environment import VirtualHomeEnv
+from pipeline.env.parser import parse_action
 from pipeline.records import NOT_CONSIDERED
 from pipeline.tasks.episode import Episode
 from pipeline.tasks.expert import ExpertError, Unsolvable, expert_next_action
@@ -37,12 +39,24 @@ DEFINITIONS = {
     "(ties count against it) / ranked_states",
     "planner_expert_top1_pct": "100 * ranked states where the expert's action is the most probable of those "
     "scored, in the planner's own order (ties count against it) / ranked_states",
+    "expert_sole_shortest_pct": "100 * ranked states where no other scored candidate reaches the goal in as few "
+    "steps as the expert's action, the expert planning the rest (pipeline.critics.oracle.steps_to_goal; the "
+    "oracle C_Q's pass mark) / ranked_states",
+    "cq_shortest_top1_pct": "100 * ranked states where C_Q's highest-scored candidate (ties: the more probable) "
+    "is as short as the expert's action / ranked_states",
+    "planner_shortest_top1_pct": "100 * ranked states where the most probable scored candidate (ties: the higher "
+    "C_Q score) is as short as the expert's action / ranked_states",
+    "room_walk_ranked": "ranked states where the expert's action walks into a room (a room the agent has not "
+    "seen the inside of, or one to go back to: where things are is what the text does not say)",
+    "cq_shortest_top1_room_walk_pct": "cq_shortest_top1_pct over the room_walk_ranked states",
+    "cq_shortest_top1_other_pct": "cq_shortest_top1_pct over the other ranked states",
 }
 _DEAD, _FAILED = "dead end", "expert failed"
 # what agreement_counts adds up
 COUNTS = (
     *("states", "top1", "in_first", "in_considered", "considered", "dead_ends", "expert_failures", "shown"),
     *("ranked", "cq_top1", "planner_top1_ranked"),
+    *("sole_shortest", "cq_shortest", "planner_shortest", "room_walks", "cq_shortest_room_walks"),
 )
 
 
@@ -50,19 +64,45 @@ def _strictly_first(scores: dict, key: str) -> bool:
     return all(scores[key] > v for k, v in scores.items() if k != key)
 
 
-def ranking_counts(step: dict, expert: str) -> tuple[int, int, int]:
-    """(ranked, C_Q's top is the expert's, the planner's top is the expert's) for one step: the candidates it
-    considered that carry a score (the first record of each action), when the expert's is among them."""
+def scored_candidates(step: dict) -> dict[str, tuple[float, float]]:
+    """action -> (C_Q score, log pi_llm) of the candidates a step considered that carry a score (first record)."""
     scored: dict[str, tuple[float, float]] = {}
     for p in step.get("proposals") or []:
         a, q = p.get("action"), p.get("quality")
         if a is not None and q is not None and p.get("verdict") not in NOT_CONSIDERED and a not in scored:
             scored[a] = (float(q), float(p.get("logprob") if p.get("logprob") is not None else -math.inf))
+    return scored
+
+
+def ranking_counts(step: dict, expert: str) -> tuple[int, int, int]:
+    """(ranked, C_Q's top is the expert's, the planner's top is the expert's) for one step: the candidates it
+    considered that carry a score (the first record of each action), when the expert's is among them."""
+    scored = scored_candidates(step)
     if expert not in scored or len(scored) < 2:
         return 0, 0, 0
     quality = {a: q for a, (q, _) in scored.items()}
     logprob = {a: lp for a, (_, lp) in scored.items()}
     return 1, int(_strictly_first(quality, expert)), int(_strictly_first(logprob, expert))
+
+
+def shortest_counts(step: dict, expert: str, episode: Episode, env: VirtualHomeEnv) -> dict[str, int]:
+    """At a ranked step (`ranking_counts`), with `env` in its state: whether the expert's action is the only scored
+    candidate as short as itself, and whether C_Q's and the planner's top candidates are as short (the expert's
+    own action always is). Ranking the expert's action first is stricter: two routes may be equally short."""
+    scored = scored_candidates(step)
+    steps = {a: steps_to_goal(episode, env, parse_action(a)) for a in scored}
+    short = {a for a, n in steps.items() if n <= steps[expert]}
+    cq_top = max(scored, key=lambda a: scored[a])
+    planner_top = max(scored, key=lambda a: (scored[a][1], scored[a][0]))
+    act = parse_action(expert)
+    room_walk = act.verb == "WALK" and act.args[0][1] in {i for _, i in env.observe().rooms}
+    return {
+        "sole_shortest": int(short == {expert}),
+        "cq_shortest": int(cq_top in short),
+        "planner_shortest": int(planner_top in short),
+        "room_walks": int(room_walk),
+        "cq_shortest_room_walks": int(room_walk and cq_top in short),
+    }
 
 
 def replayed_states(episode: Episode, record: dict, env: VirtualHomeEnv) -> Iterator[tuple[tuple[str, ...], dict]]:
@@ -120,12 +160,17 @@ def agreement_counts(records: list[dict], episodes: dict[str, Episode], desc: st
             counts["ranked"] += ranked
             counts["cq_top1"] += cq_top
             counts["planner_top1_ranked"] += planner_top
+            if ranked:
+                for k, v in shortest_counts(step, expert, ep, env).items():
+                    counts[k] += v
     return counts
 
 
 def summarise(counts: dict) -> dict:
     n = counts["states"]
     pct = lambda k: 100.0 * k / n if n else None  # noqa: E731
+    others = counts["ranked"] - counts["room_walks"]
+    ranked_pct = lambda k: 100.0 * counts[k] / counts["ranked"] if counts["ranked"] else None  # noqa: E731
     return {
         "states": n,
         "dead_ends": counts["dead_ends"],
@@ -136,9 +181,17 @@ def summarise(counts: dict) -> dict:
         "expert_in_considered_pct": pct(counts["in_considered"]),
         "considered_per_state": counts["considered"] / n if n else None,
         "ranked_states": counts["ranked"],
-        "cq_expert_top1_pct": 100.0 * counts["cq_top1"] / counts["ranked"] if counts["ranked"] else None,
-        "planner_expert_top1_pct": (
-            100.0 * counts["planner_top1_ranked"] / counts["ranked"] if counts["ranked"] else None
+        "cq_expert_top1_pct": ranked_pct("cq_top1"),
+        "planner_expert_top1_pct": ranked_pct("planner_top1_ranked"),
+        "expert_sole_shortest_pct": ranked_pct("sole_shortest"),
+        "cq_shortest_top1_pct": ranked_pct("cq_shortest"),
+        "planner_shortest_top1_pct": ranked_pct("planner_shortest"),
+        "room_walk_ranked": counts["room_walks"],
+        "cq_shortest_top1_room_walk_pct": (
+            100.0 * counts["cq_shortest_room_walks"] / counts["room_walks"] if counts["room_walks"] else None
+        ),
+        "cq_shortest_top1_other_pct": (
+            100.0 * (counts["cq_shortest"] - counts["cq_shortest_room_walks"]) / others if others else None
         ),
     }
 

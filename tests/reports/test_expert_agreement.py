@@ -95,3 +95,36 @@ def test_cq_and_the_planner_ranking_the_experts_action_among_the_scored_candidat
     assert expert_agreement([rec], {episode.episode_id: episode})["cq_expert_top1_pct"] == 0.0
     one["proposals"][0]["quality"] = 8.5
     assert expert_agreement([rec], {episode.episode_id: episode})["cq_expert_top1_pct"] == 100.0
+
+
+def test_candidates_as_short_as_the_experts_count_for_cq_and_the_planner(episode, plan):
+    """Step 1 (the expert walks to the plate): a detour through the dining room costs a step, a walk to the
+    microwave does not. Step 0 (the expert walks into the dining room, a room walk): a walk to the bedroom costs
+    one, a walk straight to the plate is shorter than the expert's own action, so it counts as short."""
+    rec = copy.deepcopy(record(episode, ScriptedPlanner(plan)))
+    zero, one = rec["step_records"][0], rec["step_records"][1]
+    assert (zero["action"], one["action"]) == ("[WALK] <dining_room> (201)", "[WALK] <plate> (2001)")
+    right = dict(one["proposals"][0])
+    detour = {**right, "action": "[WALK] <dining_room> (201)", "quality": 8.0, "logprob": -2.0}
+    one["proposals"] = [{**right, "quality": 6.0, "logprob": -0.1}, detour]
+    episodes = {episode.episode_id: episode}
+    got = expert_agreement([rec], episodes)
+    assert got["ranked_states"] == 1 and got["room_walk_ranked"] == 0
+    assert got["expert_sole_shortest_pct"] == 100.0
+    assert got["cq_shortest_top1_pct"] == 0.0 and got["planner_shortest_top1_pct"] == 100.0
+    assert got["cq_shortest_top1_other_pct"] == 0.0 and got["cq_shortest_top1_room_walk_pct"] is None
+    detour["action"] = "[WALK] <microwave> (297)"  # as short: C_Q's top is not the expert's, yet a shortest one
+    got = expert_agreement([rec], episodes)
+    assert got["cq_expert_top1_pct"] == 0.0 and got["cq_shortest_top1_pct"] == 100.0
+    assert got["expert_sole_shortest_pct"] == 0.0
+
+    rec = copy.deepcopy(record(episode, ScriptedPlanner(plan)))
+    zero = rec["step_records"][0]
+    right = dict(zero["proposals"][0])
+    bedroom = {**right, "action": "[WALK] <bedroom> (67)", "quality": 7.0, "logprob": -2.0}
+    zero["proposals"] = [{**right, "quality": 5.0, "logprob": -0.1}, bedroom]
+    got = expert_agreement([rec], episodes)
+    assert got["room_walk_ranked"] == 1 and got["cq_shortest_top1_room_walk_pct"] == 0.0
+    assert got["cq_shortest_top1_other_pct"] is None
+    bedroom["action"] = "[WALK] <plate> (2001)"
+    assert expert_agreement([rec], episodes)["cq_shortest_top1_room_walk_pct"] == 100.0
