@@ -396,6 +396,10 @@ stages:
       - pipeline/tasks
       - *methods
       - pipeline/env
+      - *text
+      - *stop
+      - *oracle  # the expert_agreement's steps_to_goal
+      - *expert_cache
     params:
       - planner.backend.type
       - planner.backend.model
