@@ -146,7 +146,7 @@ def compare(args) -> None:
         "",
         "| method | protocol | SR (k/n) [95% CI] | mean steps | ends at step limit % | ends at planner stop % "
         "| candidates / step | expert among considered % | expert first by C_Q / by the planner, % of ranked states "
-        "| as short as the expert's first by C_Q / by the planner, % (C_Q at room walks / elsewhere) | b:c, p |",
+        "| top candidate as short as the expert's, C_Q / the planner, % (C_Q at room walks / elsewhere) | b:c, p |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in table:

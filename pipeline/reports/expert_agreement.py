@@ -46,8 +46,8 @@ DEFINITIONS = {
     "is as short as the expert's action / ranked_states",
     "planner_shortest_top1_pct": "100 * ranked states where the most probable scored candidate (ties: the higher "
     "C_Q score) is as short as the expert's action / ranked_states",
-    "room_walk_ranked": "ranked states where the expert's action walks into a room (a room the agent has not "
-    "seen the inside of, or one to go back to: where things are is what the text does not say)",
+    "room_walk_ranked": "ranked states where the expert's action walks into a room (which room is right depends on "
+    "where the goal's objects are: unseen, or seen at an earlier step, which the state text does not recall)",
     "cq_shortest_top1_room_walk_pct": "cq_shortest_top1_pct over the room_walk_ranked states",
     "cq_shortest_top1_other_pct": "cq_shortest_top1_pct over the other ranked states",
 }
