@@ -22,23 +22,12 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.env.environment import VirtualHomeEnv  # noqa: E402
-from pipeline.records import NOT_CONSIDERED, read_records  # noqa: E402
-from pipeline.reports.expert_agreement import replayed_states  # noqa: E402
+from pipeline.records import read_records  # noqa: E402
+from pipeline.reports.expert_agreement import replayed_states, scored_candidates  # noqa: E402
 from pipeline.tasks.expert import ExpertError, Unsolvable, expert_next_action  # noqa: E402
 from pipeline.tasks.splits import load_split  # noqa: E402
 
 BETAS = (0.0, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, math.inf)
-
-
-def scored_candidates(step: dict) -> dict[str, tuple[float, float]]:
-    """action -> (C_Q score, log pi_llm) of the step's considered candidates that got a score (first record)."""
-    out: dict[str, tuple[float, float]] = {}
-    for p in step.get("proposals") or []:
-        a, q = p.get("action"), p.get("quality")
-        if a is None or q is None or p.get("verdict") in NOT_CONSIDERED or a in out:
-            continue
-        out[a] = (float(q), float(p["logprob"]) if p.get("logprob") is not None else -math.inf)
-    return out
 
 
 def eq3_first(scored: dict[str, tuple[float, float]], expert: str, beta: float) -> bool:

@@ -25,6 +25,7 @@ from pipeline.records import read_records  # noqa: E402
 from pipeline.reports.expert_agreement import (  # noqa: E402
     ranking_counts,
     replayed_states,
+    scored_candidates,
     shortest_counts,
 )
 from pipeline.tasks.expert import ExpertError, expert_next_action  # noqa: E402
@@ -49,9 +50,10 @@ def room_walks(records: list[dict], episodes: dict) -> dict:
                 expert = expert_next_action(ep, env)
             except ExpertError:
                 continue
-            if expert is None or not ranking_counts(step, expert.script())[0]:
+            scored = scored_candidates(step)
+            if expert is None or not ranking_counts(step, expert.script(), scored)[0]:
                 continue
-            counts = shortest_counts(step, expert.script(), ep, env)
+            counts = shortest_counts(scored, expert.script(), ep, env)
             if not counts["room_walks"]:
                 continue
             room = expert.args[0][1]

@@ -74,10 +74,10 @@ def scored_candidates(step: dict) -> dict[str, tuple[float, float]]:
     return scored
 
 
-def ranking_counts(step: dict, expert: str) -> tuple[int, int, int]:
+def ranking_counts(step: dict, expert: str, scored: dict | None = None) -> tuple[int, int, int]:
     """(ranked, C_Q's top is the expert's, the planner's top is the expert's) for one step: the candidates it
-    considered that carry a score (the first record of each action), when the expert's is among them."""
-    scored = scored_candidates(step)
+    considered that carry a score (`scored_candidates`, given or computed), when the expert's is among them."""
+    scored = scored_candidates(step) if scored is None else scored
     if expert not in scored or len(scored) < 2:
         return 0, 0, 0
     quality = {a: q for a, (q, _) in scored.items()}
@@ -85,11 +85,11 @@ def ranking_counts(step: dict, expert: str) -> tuple[int, int, int]:
     return 1, int(_strictly_first(quality, expert)), int(_strictly_first(logprob, expert))
 
 
-def shortest_counts(step: dict, expert: str, episode: Episode, env: VirtualHomeEnv) -> dict[str, int]:
-    """At a ranked step (`ranking_counts`), with `env` in its state: whether the expert's action is the only scored
-    candidate as short as itself, and whether C_Q's and the planner's top candidates are as short (the expert's
-    own action always is). Ranking the expert's action first is stricter: two routes may be equally short."""
-    scored = scored_candidates(step)
+def shortest_counts(scored: dict, expert: str, episode: Episode, env: VirtualHomeEnv) -> dict[str, int]:
+    """At a ranked step (`ranking_counts`; `scored`: its `scored_candidates`), with `env` in its state: whether the
+    expert's action is the only scored candidate as short as itself, and whether C_Q's and the planner's top
+    candidates are as short (the expert's own action always is). Ranking the expert's action first is stricter:
+    two routes may be equally short."""
     steps = {a: steps_to_goal(episode, env, parse_action(a)) for a in scored}
     short = {a for a, n in steps.items() if n <= steps[expert]}
     cq_top = max(scored, key=lambda a: scored[a])
@@ -156,12 +156,13 @@ def agreement_counts(records: list[dict], episodes: dict[str, Episode], desc: st
             counts["shown"] += len(actions)
             counts["top1"] += actions[0] == expert
             counts["in_first"] += expert in actions
-            ranked, cq_top, planner_top = ranking_counts(step, expert)
+            scored = scored_candidates(step)
+            ranked, cq_top, planner_top = ranking_counts(step, expert, scored)
             counts["ranked"] += ranked
             counts["cq_top1"] += cq_top
             counts["planner_top1_ranked"] += planner_top
             if ranked:
-                for k, v in shortest_counts(step, expert, ep, env).items():
+                for k, v in shortest_counts(scored, expert, ep, env).items():
                     counts[k] += v
     return counts
 
